@@ -10,7 +10,10 @@ evaluation, so both see the robot the same way:
 * ``decide(t)`` returns the 12-d command: a stand command when there is no
   instruction, no image, the newest image is older than ``stale_after``, or
   the episode has ended; otherwise the newest frame joins the history and
-  GeRM decodes greedily on the last ``history`` of them.
+  GeRM decodes greedily on the last ``history`` of them;
+* a decision with ``terminate = 1`` is the policy's claim that the task is done:
+  from then on it stands with terminate set until the next instruction, rather
+  than walking off again while the simulator takes its verdict.
 
 The history holds one frame per policy tick (5 Hz), not every 10 Hz camera
 frame: that is what the dataset's samples are (images[1:] = the state one
@@ -72,6 +75,7 @@ class PolicyRuntime:
         self.latest: np.ndarray | None = None
         self.last_image_time: float | None = None
         self.episode_over = False
+        self.terminated = False
         self.last_reason = "no instruction yet"
 
     def set_instruction(self, text: str) -> str | None:
@@ -83,6 +87,7 @@ class PolicyRuntime:
         self.latest = None
         self.last_image_time = None
         self.episode_over = False
+        self.terminated = False
         self.policy.reset()
         return None
 
@@ -109,6 +114,11 @@ class PolicyRuntime:
             self.last_reason = "no instruction"
         elif self.episode_over:
             self.last_reason = "episode over"
+        elif self.terminated:
+            self.last_reason = "terminated"
+            out = cs.stand()
+            out[cs.INDEX["terminate"]] = 1.0
+            return out
         elif self.last_image_time is None:
             self.last_reason = "no image yet"
         elif t - self.last_image_time > self.cfg.stale_after:
@@ -120,5 +130,7 @@ class PolicyRuntime:
             else:
                 self.frames.append(self.latest)
             _, vec = self.policy.act(np.stack(self.frames), self.instruction)
-            return cs.clamp(vec)
+            vec = cs.clamp(vec)
+            self.terminated = bool(vec[cs.INDEX["terminate"]] >= 0.5)
+            return vec
         return cs.stand()

@@ -110,3 +110,21 @@ def test_a_malformed_image_is_refused_and_keeps_the_history():
     assert rt.add_image(16, 16, "rgb8", 48, bytes(16 * 48), 0.2) is None   # wrong size: resized
     rt.decide(0.2)
     assert rt.frames[-1].shape == (8, 8, 3) and pol.calls[-1][0].shape == (3, 8, 8, 3)
+
+
+def test_terminate_is_a_claim_it_stands_until_the_next_instruction():
+    pol = RecordingPolicy()
+    rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
+    rt.set_instruction("a")
+    rt.add_frame(frame(1), 0.0)
+    pol.vec = pol.vec.copy()
+    pol.vec[cs.INDEX["terminate"]] = 1.0
+    assert rt.decide(0.0)[cs.INDEX["terminate"]] == 1.0
+    pol.vec[cs.INDEX["terminate"]] = 0.0           # the policy changes its mind: ignored
+    rt.add_frame(frame(2), 0.2)
+    later = rt.decide(0.2)
+    assert later[cs.INDEX["terminate"]] == 1.0 and np.all(later[:3] == 0.0) and rt.last_reason == "terminated"
+    assert len(pol.calls) == 1
+    rt.set_instruction("b")
+    rt.add_frame(frame(3), 0.4)
+    assert rt.decide(0.4)[0] > 0 and rt.decide(0.4)[cs.INDEX["terminate"]] == 0.0

@@ -8,7 +8,9 @@ good command and when it arrived (sim time), and
   command (or stands) and ``set_command`` returns the reason as a string;
 * treats a command older than ``stale_after`` seconds as gone: velocities
   ramp to zero (the controller's acceleration limit) and the robot stands,
-  keeping its posture fields.
+  keeping its posture fields;
+* treats ``terminate = 1`` as "the task is done": the robot stands the same way,
+  so the verdict is taken on a robot at rest whoever drives it.
 """
 from __future__ import annotations
 
@@ -58,9 +60,13 @@ class Locomotion:
         return None
 
     def active_command(self, t: float) -> np.ndarray:
-        """The command the controller follows at time ``t`` (a stand once stale)."""
+        """The command the controller follows at time ``t`` (a stand once stale or terminated)."""
         if self.command_time is None or t - self.command_time > self.cfg.stale_after:
             return cs.stand(self.command)
+        if self.command[cs.INDEX["terminate"]] >= 0.5:
+            out = cs.stand(self.command)
+            out[cs.INDEX["terminate"]] = 1.0
+            return out
         return self.command
 
     def is_stale(self, t: float) -> bool:

@@ -67,6 +67,19 @@ def test_stale_command_becomes_stand_keeping_posture():
     assert stale[cs.INDEX["body_height"]] == -0.05
 
 
+def test_terminate_makes_the_robot_stand():
+    loco = Locomotion()
+    cmd = _walk(1.0)
+    cmd[cs.INDEX["wz"]] = 0.8
+    cmd[cs.INDEX["terminate"]] = 1.0
+    loco.set_command(cmd, 0.0)
+    active = loco.active_command(0.1)
+    assert np.all(active[:3] == 0.0) and active[cs.INDEX["terminate"]] == 1.0
+    cmd[cs.INDEX["terminate"]] = 0.0           # a later command without it walks again
+    loco.set_command(cmd, 0.2)
+    assert loco.active_command(0.3)[cs.INDEX["vx"]] == 1.0
+
+
 def test_stand_command_gives_the_nominal_stance():
     """At a stand the feet sit under the hips at the commanded height."""
     ctrl = GaitController()

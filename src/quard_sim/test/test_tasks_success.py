@@ -131,8 +131,18 @@ def test_fall_timeout_and_early_terminate():
     chk = TaskCheck(s)
     out = chk.update(TaskState(t=chk.timeout + 0.1, base_xy=far.base_xy, yaw=0))
     assert out.status == Status.TIMEOUT and out.reward == 0.0
-    out = TaskCheck(s).update(TaskState(t=1, base_xy=far.base_xy, yaw=0, terminate=True))
+    # terminate far from the target: the verdict comes after the settle window, and it is a failure
+    chk = TaskCheck(s)
+    settle = chk.cfg.terminate_settle
+    assert chk.update(TaskState(t=1, base_xy=far.base_xy, yaw=0, terminate=True)).status == Status.RUNNING
+    assert chk.update(TaskState(t=1 + settle - 0.1, base_xy=far.base_xy, yaw=0)).status == Status.RUNNING
+    out = chk.update(TaskState(t=1 + settle, base_xy=far.base_xy, yaw=0))   # the claim is not taken back
     assert out.status == Status.FAILURE and "terminate" in out.detail
+    # terminate while still braking in front of the target: success once it stands within the window
+    chk = TaskCheck(s)
+    near = s.target.half + 0.4
+    assert chk.update(facing(s.target.xy, near, t=5.0, speed=0.4, terminate=True)).status == Status.RUNNING
+    assert chk.update(facing(s.target.xy, near, t=5.0 + settle / 2, terminate=True)).status == Status.SUCCESS
     # terminate together with success is a success
     out = TaskCheck(s).update(facing(s.target.xy, s.target.half + 0.4, terminate=True))
     assert out.status == Status.SUCCESS

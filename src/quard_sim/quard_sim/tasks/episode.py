@@ -38,7 +38,7 @@ class EpisodeConfig:
     physics_dt: float = 0.002
     policy_hz: float = 5.0                     # SPEC default for /high_level_command
     split: str = "seen"                        # objects and phrasings drawn for new scenes
-    end_on_terminate: bool = True              # terminate = 1 before success is a failure
+    end_on_terminate: bool = True              # terminate = 1 asks for the verdict (SuccessConfig.terminate_settle)
     scene: SceneConfig = field(default_factory=SceneConfig)
     success: SuccessConfig = field(default_factory=SuccessConfig)
 

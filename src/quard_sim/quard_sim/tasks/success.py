@@ -17,6 +17,13 @@ Family rules (thresholds in ``SuccessConfig``):
 * go_through  - the base crossed the named tunnel from one end to the other.
                 Crossing the other tunnel is a failure.
 Every family: falling is a failure; ``timeouts[family]`` seconds is a timeout.
+
+``terminate`` is the driver's claim that the task is done, judged as the paper's
+operators judge it: the robot stops walking (Locomotion turns terminate into a
+stand) and the scene gets ``terminate_settle`` seconds to come to rest; the episode
+is a success if the family's rule holds within them, otherwise a failure.  Without
+the window a policy that says terminate while braking in front of the target (still
+at 0.3 m/s) would fail on the stillness rule it was about to meet.
 """
 from __future__ import annotations
 
@@ -51,6 +58,7 @@ class SuccessConfig:
     ball_near: float = 1.5           # ... and it lies this close to the robot (base centre, m)
     ball_past: float = 1.0           # ball this far beyond the robot along its motion = missed
     tunnel_exit: float = 0.3         # past the tunnel's end by this much = through
+    terminate_settle: float = 1.0    # s after terminate for the robot to stop before the verdict
     timeouts: dict[str, float] = field(default_factory=lambda: {
         "go_to": 30.0, "go_avoid": 40.0, "stop": 20.0, "distinguish": 20.0, "go_through": 40.0})
 
@@ -116,6 +124,7 @@ class TaskCheck:
         self.ball_touched = False
         self.wrong_since: dict[str, float] = {}
         self.tunnel_side: dict[str, int] = {}    # body -> sign of local x when the robot entered
+        self.terminated_at: float | None = None  # time of the first terminate (it is not taken back)
 
     def still(self, s: TaskState) -> bool:
         return s.speed <= self.cfg.still_speed and abs(s.yaw_rate) <= self.cfg.still_yaw_rate
@@ -133,7 +142,9 @@ class TaskCheck:
         out = getattr(self, f"_{self.family}")(s)
         if out.done:
             return out
-        if s.terminate:
+        if s.terminate and self.terminated_at is None:
+            self.terminated_at = s.t
+        if self.terminated_at is not None and s.t - self.terminated_at >= self.cfg.terminate_settle:
             return Outcome(Status.FAILURE, "terminate was sent before the task was done")
         if s.t >= self.timeout:
             return Outcome(Status.TIMEOUT, f"not done after {self.timeout:.0f} s")
