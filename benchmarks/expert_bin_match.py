@@ -35,17 +35,24 @@ def heldout_dataset(a):
     return SyntheticEpisodeDataset(a.heldout_episodes, seed=1000, image_size=(128, 128))
 
 
-def evaluate(run: Path, ds, text_encoder) -> np.ndarray:
-    """Fraction of held-out demo steps whose greedy bin is within +-2 of the expert's, per dim."""
+def evaluate(run: Path, ds, text_encoder) -> tuple[np.ndarray, float]:
+    """Per dim, the fraction of held-out demo steps whose greedy bin is within +-2 of the
+    expert's; and how often terminate fires on a step where the expert did not (one such
+    step ends a closed-loop episode, so this rate compounds over ~100 decisions)."""
     policy = GermPolicy.load(run, text_encoder=text_encoder)
     demo = np.asarray(ds.is_demo_mask(), bool)
-    hits, n = np.zeros(cs.DIM), 0
+    hits, n, false_term, n_cont = np.zeros(cs.DIM), 0, 0, 0
+    T = cs.INDEX["terminate"]
     for i in tqdm(np.flatnonzero(demo), desc=f"eval {run.name}", leave=False):
         item = ds[int(i)]
-        bins, _ = policy.act(item["images"][:policy.history].numpy(), item["instruction"])
-        hits += np.abs(bins - item["actions"].numpy()) <= 2
+        bins, vec = policy.act(item["images"][:policy.history].numpy(), item["instruction"])
+        expert = item["actions"].numpy()
+        hits += np.abs(bins - expert) <= 2
         n += 1
-    return hits / max(n, 1)
+        if expert[T] < 128:
+            n_cont += 1
+            false_term += int(vec[T] >= 0.5)
+    return hits / max(n, 1), false_term / max(n_cont, 1)
 
 
 def main() -> None:
@@ -72,14 +79,18 @@ def main() -> None:
             train(cfg)
     ds = heldout_dataset(a)
     text = TextEncoder()
-    scores = {m: evaluate(Path(a.out) / m, ds, text) for m in a.models}
+    results = {m: evaluate(Path(a.out) / m, ds, text) for m in a.models}
+    scores = {m: r[0] for m, r in results.items()}
     print(f"\nheld-out expert steps: {int(np.asarray(ds.is_demo_mask()).sum())}; greedy bin within +-2 of the expert's")
     print(f"{'dim':<12}" + "".join(f"{m:>12}" for m in a.models))
     for d, name in enumerate(cs.FIELDS):
         print(f"{name:<12}" + "".join(f"{scores[m][d]:>12.3f}" for m in a.models))
     print(f"{'mean':<12}" + "".join(f"{scores[m].mean():>12.3f}" for m in a.models))
+    print(f"{'false term.':<12}" + "".join(f"{results[m][1]:>12.3f}" for m in a.models)
+          + "   (terminate on steps where the expert continued)")
     fig = {f"{m}_match_{name}_frac": round(float(scores[m][d]), 4) for m in a.models for d, name in enumerate(cs.FIELDS)}
     fig.update({f"{m}_match_mean_frac": round(float(scores[m].mean()), 4) for m in a.models})
+    fig.update({f"{m}_false_terminate_frac": round(results[m][1], 4) for m in a.models})
     for m in a.models:  # what was evaluated, also with --eval-only
         meta = json.loads((resolve_checkpoint(Path(a.out) / m) / "config.json").read_text())
         fig[f"{m}_train_steps"] = int(meta.get("step", 0))

@@ -186,6 +186,7 @@ class TrainingObjective(nn.Module):
 
     def forward(self, images, text, actions, reward, done, mc_return):
         H = self.model.config.history
+        actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
         logits, aux = self.model(tokens, actions)
         if self.target is None:

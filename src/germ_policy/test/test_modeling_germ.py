@@ -135,3 +135,36 @@ def test_batched_fill_and_shared_file_match_the_per_frame_cache(tmp_path):
     torch.testing.assert_close(a, b, rtol=5e-3, atol=5e-3)
     with pytest.raises(ValueError, match="frozen features of encoder"):
         shared.frozen_cache.load(path, "efficientnet-b3|other")
+
+
+def test_presets_decode_terminate_first_and_the_policy_answers_in_command_order():
+    from germ_policy import action_tokenizer
+    torch.manual_seed(0)
+    model = GermModel(small_config("rt1")).eval()
+    assert model.config.action_order[0] == action_tokenizer.TERMINATE
+    cmd = torch.arange(12)[None] * 10
+    dec = model.to_decode_order(cmd)
+    assert dec[0, 0] == cmd[0, action_tokenizer.TERMINATE] and torch.equal(model.to_command_order(dec), cmd)
+    # terminate (decode position 0) cannot see the velocity bins; the velocities see terminate
+    images, text, actions = random_batch(model.config, frames=6)
+    tokens = model.frame_tokens(images, text)
+    with torch.no_grad():
+        base, _ = model(tokens, actions)
+        changed = actions.clone()
+        changed[:, 1:4] = (changed[:, 1:4] + 100) % 256      # vx, vy, wz in decode order
+        new, _ = model(tokens, changed)
+    torch.testing.assert_close(new[:, :2], base[:, :2])
+    # the policy maps decoded bins back: its terminate is the model's first decision
+    policy = GermPolicy(model)
+    frames = images[0].numpy()
+    bins, vec = policy.act(frames, "Go to the red cube.")
+    dec_bins, _ = model.greedy_decode(model.frame_tokens(images[:1], policy.text_encoder.encode(["Go to the red cube."])))
+    assert bins[action_tokenizer.TERMINATE] == dec_bins[0, 0] and bins[0] == dec_bins[0, 1]
+
+
+def test_checkpoints_without_an_action_order_load_in_command_order():
+    d = small_config("germ").to_dict()
+    d.pop("action_order")
+    assert GermConfig.from_dict(d).action_order == tuple(range(12))
+    with pytest.raises(ValueError, match="permutation"):
+        small_config("germ", action_order=[0] * 12)

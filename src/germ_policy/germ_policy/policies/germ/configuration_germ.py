@@ -15,6 +15,15 @@ All four share the same encoder and the same autoregressive action head
 (dim i is conditioned on the chosen bins of dims < i), so a comparison
 isolates exactly the FFN type and the objective.
 
+Decode order (``action_order``): the command dims in the order the head decodes them.
+The presets decode ``terminate`` first, then vx .. foot_height.  In the command's own
+order terminate comes last and is conditioned on the velocity bins the model has just
+chosen; trained that way it learnt "zero velocities -> terminate" (on held-out demo steps
+it fired on 0 % of non-final steps teacher-forced, 4.2 % decoding freely, 11 % with the
+velocities forced to zero) and ended most closed-loop episodes early.  Decided first, it
+can only use the images and the instruction.  The dataclass default is the command's
+order, which is what checkpoints saved before this field used.
+
 Presets (``preset``):
 
 * ``paper``: EfficientNet-B3 at 300 px, FiLM after each of its 26 MBConv
@@ -33,6 +42,8 @@ import json
 from dataclasses import dataclass
 
 MODELS = ("germ", "germ_no_moe", "germ_no_rl", "rt1")
+COMMAND_ORDER = tuple(range(12))                     # vx, vy, wz, theta1..3, ..., terminate
+TERMINATE_FIRST = (11,) + tuple(range(11))
 PRESETS = ("paper", "tiny")
 
 
@@ -66,6 +77,7 @@ class GermConfig:
     # --- action head ---
     action_dims: int = 12
     num_bins: int = 256
+    action_order: tuple[int, ...] = COMMAND_ORDER  # command dims in decode order (see above)
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -77,6 +89,10 @@ class GermConfig:
             raise ValueError(f"image_size must be (H, W) with both >= 32, got {self.image_size}")
         if self.history < 1 or self.tokens_per_image < 1:
             raise ValueError("history and tokens_per_image must be >= 1")
+        self.action_order = tuple(int(v) for v in self.action_order)
+        if sorted(self.action_order) != list(range(self.action_dims)):
+            raise ValueError(f"action_order must be a permutation of 0..{self.action_dims - 1}, "
+                             f"got {self.action_order}")
 
     @property
     def use_moe(self) -> bool:
@@ -100,6 +116,7 @@ class GermConfig:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
+        d["action_order"] = list(self.action_order)
         return d
 
     @classmethod
@@ -119,7 +136,7 @@ _PRESETS: dict[str, dict] = {
         backbone="efficientnet-b3", pretrained_backbone=False, image_size=(300, 300),
         frozen_blocks=0, cache_frozen_features=False, freeze_bn=False, drop_connect_rate=0.2,
         d_model=512, num_layers=8, num_heads=8, num_experts=8, top_k=2,
-        expert_hidden=896, dense_hidden=1024, dropout=0.1,
+        expert_hidden=896, dense_hidden=1024, dropout=0.1, action_order=TERMINATE_FIRST,
     ),
     "tiny": dict(
         backbone="efficientnet-lite0", pretrained_backbone=True, image_size=(128, 128),
@@ -127,6 +144,6 @@ _PRESETS: dict[str, dict] = {
         # cost 5-10x the samples/s on 2 CPU cores, and steps matter more here than depth.
         frozen_blocks=15, frozen_cache_size=250_000, cache_frozen_features=True, freeze_bn=True,
         drop_connect_rate=0.0, d_model=128, num_layers=4, num_heads=4, num_experts=8, top_k=2,
-        expert_hidden=128, dense_hidden=256, dropout=0.0,
+        expert_hidden=128, dense_hidden=256, dropout=0.0, action_order=TERMINATE_FIRST,
     ),
 }

@@ -11,6 +11,10 @@ Q(s, a_0..a_{i-1}, a_i).  In training the dataset's bins are fed (teacher
 forcing); greedy decoding picks argmax per dim and feeds it back, reusing a
 KV cache so that each dim costs one token.
 
+"dim i" is the i-th dim in decode order (``config.action_order``; the presets decode
+terminate first).  The model works in decode order throughout; the trainer and
+``GermPolicy`` convert at the boundary (``to_decode_order`` / ``to_command_order``).
+
 For Q models the 256 outputs are logits of Q in [0, 1] (Q = sigmoid(logit));
 for imitation models they are logits of a categorical distribution.  Both
 decode greedily by argmax.
@@ -211,6 +215,17 @@ class GermModel(nn.Module):
             bins.append(logits[-1].argmax(dim=-1))
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
 
+    # ---- command order <-> decode order (config.action_order) ----
+    def to_decode_order(self, actions: torch.Tensor) -> torch.Tensor:
+        """Bins [..., D] in the command's order -> the order the head decodes them."""
+        return actions[..., list(self.config.action_order)]
+
+    def to_command_order(self, bins: torch.Tensor) -> torch.Tensor:
+        """Bins [..., D] in decode order -> the command's order."""
+        out = torch.empty_like(bins)
+        out[..., list(self.config.action_order)] = bins
+        return out
+
     # ---- parameters ----
     def trainable_parameters(self):
         return [p for p in self.parameters() if p.requires_grad]
@@ -322,5 +337,5 @@ class GermPolicy:
             self._tokens.move_to_end(key)
             toks.append(self._tokens[key])
         bins, _ = self.model.greedy_decode(torch.stack(toks)[None])
-        bins = bins[0].cpu().numpy().astype(np.int64)
+        bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
         return bins, action_tokenizer.decode(bins)
