@@ -257,6 +257,16 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
     return final
 
 
+# What a resumed run must share with the run it continues (--steps, threads, logging may change).
+RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "model", "preset", "model_overrides", "batch_size",
+                "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
+                "target_tau", "mc_lower_bound", "aux_weight", "seed")
+
+
+def _jsonable(v):
+    return json.loads(json.dumps(v))
+
+
 def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Optimizer) -> int:
     """Restore model, target and optimizer from ``run/latest.json``; returns the step to continue at."""
     latest = json.loads((run / "latest.json").read_text())
@@ -265,6 +275,12 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
     if saved.config.to_dict() != objective.model.config.to_dict():
         raise SystemExit(f"train: --resume: the checkpoint's model config differs from the requested one "
                          f"(checkpoint: {saved.config.model}/{saved.config.preset}); use the same options")
+    saved_train = json.loads((ckpt / "model" / "config.json").read_text()).get("train", {})
+    changed = [k for k in RUN_DEFINING if k in saved_train and saved_train[k] != _jsonable(getattr(objective.cfg, k))]
+    if changed:
+        raise SystemExit("train: --resume: " + ", ".join(
+            f"{k} was {saved_train[k]!r}, now {getattr(objective.cfg, k)!r}" for k in changed)
+            + "; a resumed run must see the same data and hyper-parameters (only --steps may grow)")
     objective.model.load_state_dict(saved.state_dict())
     if objective.target is not None:
         objective.target.load_state_dict(load_file(str(ckpt / "target.safetensors")))

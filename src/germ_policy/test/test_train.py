@@ -79,6 +79,10 @@ def test_killed_and_resumed_run_continues_the_same_run(tmp_path, text_cache):
     # A finished run refuses to be overwritten without --resume.
     again = subprocess.run(trainer_cmd(straight, text_cache), env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode != 0 and "--resume" in again.stderr
+    # A resume with other data or hyper-parameters is refused (it would not continue the same run).
+    other = subprocess.run(trainer_cmd(straight, text_cache, "--resume", "--steps", "8", "--batch-size", "8"),
+                           env=env, capture_output=True, text=True, timeout=120)
+    assert other.returncode != 0 and "batch_size was 4, now 8" in other.stderr
 
 
 def test_two_process_gloo_ddp_step_matches_single_process_gradient(tmp_path):
