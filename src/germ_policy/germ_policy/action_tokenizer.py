@@ -58,6 +58,13 @@ def decode(bins12) -> np.ndarray:
     return vec
 
 
+def valid_bins() -> np.ndarray:
+    """bool [12, NUM_BINS]: the bins each dim can take (terminate: only the two end bins)."""
+    mask = np.ones((DIM, NUM_BINS), bool)
+    mask[TERMINATE, 1:-1] = False
+    return mask
+
+
 def bin_width() -> np.ndarray:
     """Width of one bin per dimension, in the command's units (terminate: 1)."""
     w = _SPAN / (NUM_BINS - 1)

@@ -197,9 +197,10 @@ class TrainingObjective(nn.Module):
                 t_tokens = self.target.frame_tokens(images, text)                  # s_t and s_{t+1}
                 t_logits, _ = self.target(t_tokens[:, :H], actions)
                 next_first = self.target.first_dim_logits(t_tokens[:, 1:])
+            valid = self.model.valid_bins.to(logits.device)
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
-                                         self.cfg.gamma, self.cfg.mc_lower_bound)
-            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha)
+                                         self.cfg.gamma, self.cfg.mc_lower_bound, valid)
+            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid)
         metrics["aux_loss"] = aux.detach()
         return loss + self.cfg.aux_weight * aux, metrics
 

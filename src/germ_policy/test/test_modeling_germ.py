@@ -37,7 +37,9 @@ def test_greedy_decode_with_kv_cache_matches_full_forward(model):
     with torch.no_grad():
         full, _ = model(tokens, bins)   # teacher-forced on the decoded bins, no cache
     torch.testing.assert_close(logits, full, rtol=1e-4, atol=1e-4)
-    assert torch.equal(full.argmax(-1), bins)
+    assert torch.equal(full.masked_fill(~model.valid_bins, float("-inf")).argmax(-1), bins)
+    term = list(model.config.action_order).index(11)
+    assert set(bins[:, term].tolist()) <= {0, 255}     # terminate is a flag: only its two end bins
 
 
 def test_frozen_feature_cache_gives_the_same_tokens():

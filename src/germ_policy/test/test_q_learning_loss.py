@@ -106,3 +106,24 @@ def test_imitation_loss_is_cross_entropy_of_the_data_bins():
     torch.testing.assert_close(loss, nll.sum(1).mean())
     perfect = torch.nn.functional.one_hot(actions, 256).float() * 50
     assert imitation_loss(perfect, actions)[1]["bin_accuracy"] == 1.0
+
+
+def test_a_flag_dim_pushes_its_one_other_bin_with_full_weight_and_maxima_skip_invalid_bins():
+    B, D, K = 4, 2, 8
+    valid = torch.ones(D, K, dtype=torch.bool)
+    valid[1, 1:-1] = False                                  # dim 1 is a flag: bins 0 and K-1 only
+    actions = torch.zeros(B, D, dtype=torch.long)           # the data says "continue"
+    logits = torch.zeros(B, D, K)
+    logits[:, 1, K - 1] = 2.0                               # Q(flag set) = sigmoid(2) = 0.88
+    q_flag = torch.sigmoid(torch.tensor(2.0))
+    _, m_all = q_learning_loss(logits, actions, torch.full((B, D), 0.5), 1.0)
+    _, m_valid = q_learning_loss(logits, actions, torch.full((B, D), 0.5), 1.0, valid)
+    # dim 0: 7 unseen bins at Q 0.5 either way; dim 1: diluted over 7 bins vs the one alternative
+    torch.testing.assert_close(m_all["conservative_loss"], 0.5 * (0.25 + (6 * 0.25 + q_flag ** 2) / 7))
+    torch.testing.assert_close(m_valid["conservative_loss"], 0.5 * (0.25 + q_flag ** 2))
+    t_logits = torch.full((B, D, K), -5.0)
+    t_logits[:, 1, 3] = 5.0                                 # an invalid flag bin with a high Q
+    nxt = torch.zeros(B, K)
+    y = q_learning_targets(t_logits, nxt, torch.zeros(B), torch.zeros(B), torch.zeros(B), 0.9,
+                           valid=valid)
+    torch.testing.assert_close(y[:, 0], torch.sigmoid(torch.tensor(-5.0)).expand(B))   # bin 3 is not a choice

@@ -13,6 +13,12 @@ Loss (mean over the batch, summed over dims):
   L = 1/2 (Q_i(s, a_data) - y_i)^2                                   TD error, MSE
     + alpha/2 * mean_{b != a_data} Q_i(s, b)^2                       conservative term:
                                                                      unseen bins -> 0
+
+``valid`` [D, K] (optional) marks the bins a dim can take: terminate is a flag that
+only uses bins 0 and K-1.  Maxima and the conservative mean run over valid bins only.
+Averaged over all 255 other bins, the push on "terminate" at the ~98 % of steps where the
+data continues would be 1/255 of alpha, while the few final steps pull it to 1 at full
+weight: Q(terminate) then generalises high and the policy stops early.
 """
 from __future__ import annotations
 
@@ -21,15 +27,19 @@ import torch
 
 def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Tensor, reward: torch.Tensor,
                        done: torch.Tensor, mc_return: torch.Tensor, gamma: float,
-                       use_mc_lower_bound: bool = True) -> torch.Tensor:
+                       use_mc_lower_bound: bool = True, valid: torch.Tensor | None = None) -> torch.Tensor:
     """TD targets [B, D] from the target network.
 
     target_logits:     [B, D, K] target net on (s_t, dataset bins), teacher-forced
     next_first_logits: [B, K]    target net's dim-0 logits on s_{t+1}
+    valid:             [D, K]    bins each dim can take (default: all)
     """
     with torch.no_grad():
-        q_next_dim = torch.sigmoid(target_logits[:, 1:]).amax(dim=-1)                   # [B, D-1]
-        q_next_step = torch.sigmoid(next_first_logits).amax(dim=-1)                     # [B]
+        q, q0 = torch.sigmoid(target_logits), torch.sigmoid(next_first_logits)
+        if valid is not None:   # Q >= 0, so 0 never wins a max over valid bins
+            q, q0 = q * valid, q0 * valid[0]
+        q_next_dim = q[:, 1:].amax(dim=-1)                                              # [B, D-1]
+        q_next_step = q0.amax(dim=-1)                                                   # [B]
         last = reward + gamma * (1.0 - done) * q_next_step                              # [B]
         y = torch.cat([q_next_dim, last[:, None]], dim=1)                               # [B, D]
         if use_mc_lower_bound:
@@ -38,12 +48,13 @@ def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Ten
 
 
 def q_learning_loss(logits: torch.Tensor, actions: torch.Tensor, targets: torch.Tensor,
-                    alpha: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                    alpha: float, valid: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """MSE TD loss + conservative regulariser.
 
     logits:  [B, D, K] online net, teacher-forced with the dataset bins
     actions: [B, D]    dataset bins (int64)
     targets: [B, D]    from ``q_learning_targets``
+    valid:   [D, K]    bins each dim can take (default: all)
     Returns (loss, metrics).
     """
     B, D, K = logits.shape
@@ -51,7 +62,10 @@ def q_learning_loss(logits: torch.Tensor, actions: torch.Tensor, targets: torch.
     q_data = q.gather(-1, actions[..., None]).squeeze(-1)                               # [B, D]
     td = 0.5 * (q_data - targets).pow(2).sum(dim=1).mean()
     unseen = torch.ones_like(q, dtype=torch.bool).scatter_(-1, actions[..., None], False)
-    conservative = 0.5 * (q.pow(2) * unseen).sum(dim=-1).div(K - 1).sum(dim=1).mean()
+    if valid is not None:
+        unseen &= valid.bool()
+    n_unseen = unseen.sum(dim=-1).clamp(min=1)                                          # [B, D]
+    conservative = 0.5 * (q.pow(2) * unseen).sum(dim=-1).div(n_unseen).sum(dim=1).mean()
     loss = td + alpha * conservative
     metrics = {
         "td_loss": td.detach(),

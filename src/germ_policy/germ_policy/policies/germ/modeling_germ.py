@@ -146,6 +146,11 @@ class GermModel(nn.Module):
         nn.init.normal_(self.pos_embed, std=0.02)
         nn.init.normal_(self.start_token, std=0.02)
         nn.init.normal_(self.action_embed.weight, std=0.02)
+        # Bins each dim (in decode order) can take. A plain tensor, not a buffer: it follows from
+        # the tokenizer, so checkpoints do not carry it and DDP does not broadcast it.
+        valid = torch.as_tensor(action_tokenizer.valid_bins()) if c.action_dims == action_tokenizer.DIM \
+            else torch.ones(c.action_dims, c.num_bins, dtype=torch.bool)
+        self.valid_bins = valid[list(c.action_order)]
         use_cache = c.cache_frozen_features and c.frozen_blocks > 0
         self.frozen_cache = FrozenFeatureCache(c.frozen_cache_size) if use_cache else None
 
@@ -207,13 +212,17 @@ class GermModel(nn.Module):
         D = self.config.action_dims
         h, _, cache = self.decoder(self._prefix(tokens))
         logits = [self.head(h[:, -1])]
-        bins = [logits[-1].argmax(dim=-1)]
+        bins = [self._argmax(logits[-1], 0)]
         for i in range(1, D):
             x = self._action_inputs(bins[-1][:, None], range(i - 1, i))
             h, _, cache = self.decoder(x, cache)
             logits.append(self.head(h[:, -1]))
-            bins.append(logits[-1].argmax(dim=-1))
+            bins.append(self._argmax(logits[-1], i))
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
+
+    def _argmax(self, logits: torch.Tensor, dim: int) -> torch.Tensor:
+        """Best valid bin of decode dim ``dim`` (terminate: bin 0 or the last one)."""
+        return logits.masked_fill(~self.valid_bins[dim].to(logits.device), float("-inf")).argmax(dim=-1)
 
     # ---- command order <-> decode order (config.action_order) ----
     def to_decode_order(self, actions: torch.Tensor) -> torch.Tensor:
