@@ -15,6 +15,15 @@ def small_config(model: str = "germ", **overrides) -> GermConfig:
     return GermConfig.from_preset("tiny", model, **{**SMALL, **overrides})
 
 
+def never_terminates(model):
+    """A random model says terminate on about half its decisions, and a policy that has said it
+    stands from then on; tests of the running policy want it to keep deciding. The head is
+    shared by all dims, so this also rules out the last bin of every other dim."""
+    with torch.no_grad():
+        model.head.bias[-1] = -1e4
+    return model
+
+
 def random_batch(cfg: GermConfig, batch: int = 2, frames: int | None = None, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     F = cfg.history + 1 if frames is None else frames

@@ -50,11 +50,12 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
 def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch):
     import torch
 
-    from _germ_testing import small_config
+    from _germ_testing import never_terminates, small_config
     from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
 
     torch.manual_seed(0)
-    ckpt = save_pretrained(GermModel(small_config("germ", pretrained_backbone=False)), tmp_path / "ckpt")
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
+                           tmp_path / "ckpt")
     seen = []
     original = GermPolicy.act
 

@@ -21,7 +21,7 @@ from sensor_msgs.msg import Image  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 import germ_policy.policy_node as policy_node_module  # noqa: E402
-from _germ_testing import small_config  # noqa: E402
+from _germ_testing import never_terminates, small_config  # noqa: E402
 from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained  # noqa: E402
 from low_level_ctrl import command_space as cs  # noqa: E402
 from quard_msgs.msg import HighLevelCommand  # noqa: E402
@@ -31,7 +31,7 @@ from quard_msgs.msg import HighLevelCommand  # noqa: E402
 def checkpoint(tmp_path_factory):
     import torch
     torch.manual_seed(0)
-    return save_pretrained(GermModel(small_config("germ", pretrained_backbone=False)),
+    return save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
                            tmp_path_factory.mktemp("ckpt") / "random_germ")
 
 
