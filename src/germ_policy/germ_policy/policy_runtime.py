@@ -116,9 +116,7 @@ class PolicyRuntime:
             self.last_reason = "episode over"
         elif self.terminated:
             self.last_reason = "terminated"
-            out = cs.stand()
-            out[cs.INDEX["terminate"]] = 1.0
-            return out
+            return cs.stand(terminate=True)
         elif self.last_image_time is None:
             self.last_reason = "no image yet"
         elif t - self.last_image_time > self.cfg.stale_after:

@@ -82,9 +82,10 @@ def gait_of(vec: Iterable[float], tol: float = 0.15) -> str | None:
     return best if dist <= tol else None
 
 
-def stand(like: np.ndarray | None = None) -> np.ndarray:
+def stand(like: np.ndarray | None = None, terminate: bool = False) -> np.ndarray:
     """A stand command; keeps the posture fields of ``like`` when given."""
     out = STAND.copy()
+    out[INDEX["terminate"]] = 1.0 if terminate else 0.0
     if like is not None:
         like = clamp(like)
         out[INDEX["body_height"]:INDEX["foot_height"] + 1] = like[INDEX["body_height"]:INDEX["foot_height"] + 1]

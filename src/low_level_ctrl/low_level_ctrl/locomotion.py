@@ -64,9 +64,7 @@ class Locomotion:
         if self.command_time is None or t - self.command_time > self.cfg.stale_after:
             return cs.stand(self.command)
         if self.command[cs.INDEX["terminate"]] >= 0.5:
-            out = cs.stand(self.command)
-            out[cs.INDEX["terminate"]] = 1.0
-            return out
+            return cs.stand(self.command, terminate=True)
         return self.command
 
     def is_stale(self, t: float) -> bool:
