@@ -10,6 +10,9 @@ from the live graph.  Drivers:
                   arrive a few ticks late) and now and then a wrong target for a
                   while: sub-optimal episodes, labelled by the success checks
 * ``policy``    - a trained checkpoint (``--policy CKPT``): auto-collected data
+* ``dagger``    - the checkpoint drives (the expert with chance ``--beta`` per tick)
+                  and the expert's command for every visited state goes to the
+                  bag's /expert_command: DAgger data (training learns those labels)
 
 Episode ``i`` of a collection has seed ``--seed + i`` and family
 ``families[i % len(families)]``, so a run is reproducible and ``--shard I/N``
@@ -19,6 +22,7 @@ that fails is stored with source ``auto``: it is no demonstration.
 
     germ collect --driver expert --episodes 100 --workers 2 --out bags/demo
     germ collect --driver perturbed --episodes 40 --out bags/auto --seed 100000
+    germ collect --driver dagger --policy runs/rt1 --episodes 100 --out bags/dagger --seed 700000
 """
 from __future__ import annotations
 
@@ -40,7 +44,7 @@ from tqdm import tqdm
 from germ_policy.data import episode_bag as eb
 from low_level_ctrl import command_space as cs
 
-DRIVERS = ("expert", "perturbed", "policy")
+DRIVERS = ("expert", "perturbed", "policy", "dagger")
 
 
 @dataclass
@@ -63,7 +67,8 @@ class CollectConfig:
     seed: int = 0                      # episode i uses seed + i
     shard: tuple[int, int] = (0, 1)    # this machine collects episodes with i % N == I
     driver: str = "expert"
-    policy: str = ""                   # checkpoint for driver=policy
+    policy: str = ""                   # checkpoint for driver=policy / dagger
+    beta: float = 0.25                 # dagger: chance per tick that the expert's command is executed
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -85,8 +90,10 @@ class CollectConfig:
             raise ValueError(f"unknown task families {bad}; choose from {', '.join(FAMILIES)}")
         if self.driver not in DRIVERS:
             raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
-        if self.driver == "policy" and not self.policy:
-            raise ValueError("--driver policy needs --policy CKPT")
+        if self.driver in ("policy", "dagger") and not self.policy:
+            raise ValueError(f"--driver {self.driver} needs --policy CKPT")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -196,7 +203,30 @@ class PolicyDriver:
         return cmd
 
 
-DRIVER_CLASSES = {"expert": ExpertDriver, "perturbed": PerturbedDriver, "policy": PolicyDriver}
+class DaggerDriver:
+    """DAgger (Ross et al., 2011): the policy drives, the expert labels every state it visits.
+
+    Each tick executes the expert's command with probability ``beta`` and the policy's
+    otherwise (their mixture policy), and keeps the expert's command in ``label`` for
+    the bag's /expert_command.  The expert is asked every tick, so its own state (the
+    search latch) follows the states the mixture really visits.
+    """
+
+    def __init__(self, scene, job: Job, cfg: CollectConfig):
+        self.policy = PolicyDriver(scene, job, cfg)
+        self.expert = ExpertDriver(scene, job, cfg)
+        self.rng = np.random.default_rng([job.seed, 0xDA66])  # reproducible per episode
+        self.beta = cfg.beta
+        self.label: np.ndarray | None = None
+
+    def act(self, state, frame: np.ndarray) -> np.ndarray:
+        self.label = cs.clamp(self.expert.act(state, frame))
+        cmd = self.policy.act(state, frame)  # always: keeps the policy's frame history whole
+        return self.label if self.rng.random() < self.beta else cmd
+
+
+DRIVER_CLASSES = {"expert": ExpertDriver, "perturbed": PerturbedDriver, "policy": PolicyDriver,
+                  "dagger": DaggerDriver}
 
 
 # --------------------------------------------------------------------------- one episode
@@ -263,6 +293,9 @@ def run_episode(job: Job, cfg: CollectConfig, episode=None) -> dict:
             if not report.done and cfg.max_seconds > 0 and report.elapsed >= cfg.max_seconds - 1e-9:
                 status, detail = Status.TIMEOUT, f"collector limit of {cfg.max_seconds:g} s"
             bag.write(eb.COMMAND_TOPIC, _ns(t), eb.command_msg(_ns(t), cmd))
+            label = getattr(driver, "label", None)
+            if label is not None:
+                bag.write(eb.EXPERT_TOPIC, _ns(t), eb.command_msg(_ns(t), label))
             steps += 1
             if status != Status.RUNNING:
                 break
@@ -393,7 +426,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--seed", type=int, default=d.seed, help="episode i gets seed SEED+i")
     ap.add_argument("--shard", type=_shard, default=d.shard, help="I/N: collect episodes with i %% N == I")
     ap.add_argument("--driver", choices=DRIVERS, default=None, help="default: expert, or policy with --policy")
-    ap.add_argument("--policy", default="", help="checkpoint directory for --driver policy")
+    ap.add_argument("--policy", default="", help="checkpoint directory for --driver policy / dagger")
+    ap.add_argument("--beta", type=float, default=d.beta,
+                    help="dagger: chance per tick of executing the expert's command instead of the policy's")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -407,7 +442,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     out = a.out or Path("bags") / driver
     families = tuple(f.strip() for f in a.families.split(",") if f.strip())
     return replace(d, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
-                   driver=driver, policy=a.policy, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   driver=driver, policy=a.policy, beta=a.beta, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

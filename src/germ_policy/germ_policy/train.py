@@ -41,7 +41,7 @@ from torch import nn
 from tqdm import tqdm
 
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
-from .policies.germ.modeling_germ import GermModel, load_pretrained, save_pretrained
+from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
 from .rl.imitation_loss import imitation_loss
 from .rl.q_learning_loss import q_learning_loss, q_learning_targets
 
@@ -59,6 +59,8 @@ class TrainConfig:
     model_overrides: dict = field(default_factory=dict)  # GermConfig fields to change
     out: str = "runs/germ"
     resume: bool = False               # continue the run in ``out`` from its latest checkpoint
+    init: str = ""                     # fine-tune: start a new run from this checkpoint's weights
+                                       # (run dir or checkpoint dir; fresh optimizer and schedule)
     steps: int = 1000
     batch_size: int = 16               # global batch, split across DDP ranks
     lr: float = 3e-4
@@ -263,7 +265,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "model", "preset", "model_overrides", "batch_size",
                 "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
-                "target_tau", "mc_lower_bound", "aux_weight", "seed")
+                "target_tau", "mc_lower_bound", "aux_weight", "seed", "init")
 
 
 def _jsonable(v):
@@ -295,6 +297,19 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
     groups = json.loads((ckpt / "trainer.json").read_text())["param_groups"]
     opt.load_state_dict({"state": state, "param_groups": groups})
     return int(latest["step"])
+
+
+def init_weights(path: str, objective: TrainingObjective) -> None:
+    """Fine-tuning: model and target network start as the checkpoint's model."""
+    saved = load_pretrained(resolve_checkpoint(path))
+    ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
+    if ours != theirs:
+        diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
+        raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}")
+    objective.model.load_state_dict(saved.state_dict())
+    if objective.target is not None:
+        objective.target.load_state_dict(saved.state_dict())
+    print(f"train: weights from {path}")
 
 
 # ------------------------------------------------------------------------- logging
@@ -380,6 +395,8 @@ def train(cfg: TrainConfig) -> Path:
         objective.target.to(device)
     opt = make_optimizer(model, cfg)
     start = load_checkpoint(run, objective, opt) if has_run else 0
+    if cfg.init and not has_run:
+        init_weights(cfg.init, objective)
     if rank == 0:
         run.mkdir(parents=True, exist_ok=True)
         (run / "train_config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
@@ -464,6 +481,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
                    help="override a model config field, e.g. --set d_model=64 (JSON values)")
     p.add_argument("--out", default=d.out)
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    p.add_argument("--init", default="", metavar="CKPT",
+                   help="fine-tune: start from this run's / checkpoint's weights (new optimizer, step 0)")
     for name in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers",
                  "keep_checkpoints"):
         p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
@@ -499,7 +518,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
-        tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume,
+        tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
         **{k: getattr(a, k) for k in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every",
                                       "workers", "keep_checkpoints", "lr", "weight_decay", "gamma", "alpha",
                                       "target_tau", "aux_weight", "grad_clip")})

@@ -16,8 +16,10 @@ SEC = 1_000_000_000
 JOINTS = [f"{leg}_{j}_joint" for leg in ("FL", "FR", "RL", "RR") for j in ("hip", "thigh", "calf")]
 
 
-def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), final=eb.SUCCESS, seed=0, t0=SEC):
-    """Yield (topic, stamp_ns, rosbags message) for one episode."""
+def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), final=eb.SUCCESS, seed=0, t0=SEC,
+                   expert: bool = False):
+    """Yield (topic, stamp_ns, rosbags message) for one episode; ``expert``: with a DAgger label
+    (/expert_command: the command with vy = 0.2) beside every command."""
     rng = np.random.default_rng(seed)
     yield eb.STATUS_TOPIC, t0, eb.status_msg(t0, meta, eb.RUNNING, 0.0)
     yield "/instruction", t0, eb.string_msg(meta.instruction)
@@ -33,6 +35,8 @@ def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), fina
             cmd[0] = 0.1 * (k // 10 % 10)
             cmd[-1] = 1.0 if k + 10 >= ticks else 0.0
             yield "/high_level_command", t, eb.command_msg(t, cmd)
+            if expert:
+                yield eb.EXPERT_TOPIC, t, eb.command_msg(t, np.r_[cmd[:1], 0.2, cmd[2:]])
         q = rng.normal(size=12)
         yield "/odom", t, eb.odom_msg(t, [0.01 * k, 0, 0.3], [1, 0, 0, 0], [0.5, 0, 0], [0, 0, 0.1])
         yield "/joint_states", t, eb.joint_state_msg(t, JOINTS, q, q * 0.1, q * 0.01)
@@ -44,11 +48,11 @@ def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), fina
 
 
 def write_episode(root, episode_id="ep", source="demo", family="go_to", final=eb.SUCCESS, seconds=2.0,
-                  hw=(32, 32), seed=0, instruction="Go to the red cube slowly with a trotting gait."):
+                  hw=(32, 32), seed=0, instruction="Go to the red cube slowly with a trotting gait.", expert=False):
     """Write one synthetic episode bag with EpisodeBagWriter (the collector's path); returns its path."""
     meta = eb.EpisodeMeta(episode_id, family=family, instruction=instruction, seed=seed, source=source)
     with eb.EpisodeBagWriter(root, meta) as w:
-        for topic, stamp, msg in episode_stream(meta, seconds, hw, final, seed):
+        for topic, stamp, msg in episode_stream(meta, seconds, hw, final, seed, expert=expert):
             w.write(topic, stamp, msg)
         return w.close(outcome=eb.OUTCOME_OF_STATE[final], reward=1.0 if final == eb.SUCCESS else 0.0,
                        detail="synthetic")

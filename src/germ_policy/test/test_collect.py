@@ -78,6 +78,10 @@ def test_bad_options_are_clear_errors(tmp_path, capsys):
     assert "unknown task families" in capsys.readouterr().err
     assert main(["--driver", "policy", "--out", str(tmp_path)]) == 2
     assert "--policy CKPT" in capsys.readouterr().err
+    assert main(["--driver", "dagger", "--out", str(tmp_path)]) == 2
+    assert "--driver dagger needs --policy CKPT" in capsys.readouterr().err
+    assert main(["--policy", str(tmp_path), "--beta", "1.5", "--out", str(tmp_path)]) == 2
+    assert "beta must be in [0, 1]" in capsys.readouterr().err
     assert main(["--policy", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
@@ -146,3 +150,39 @@ def test_policy_driver_labels_episodes_auto_with_its_checkpoint(tmp_path):
         cmds = r.read_steps().commands
     assert statuses[-1].policy_checkpoint == str(ckpt)
     assert np.allclose(action_tokenizer.decode(action_tokenizer.encode(cmds)), cmds, atol=1e-5)
+
+
+def test_dagger_driver_executes_the_mixture_and_records_the_experts_labels(tmp_path):
+    """--driver dagger: beta = 1 is the expert's episode (labels = executed = expert bag); beta = 0 executes
+    the policy's decoded tokens while every tick still gets the expert's label, which training then learns."""
+    import torch
+
+    from _germ_testing import never_terminates
+    from germ_policy import action_tokenizer
+    from germ_policy.policies.germ.configuration_germ import GermConfig
+    from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
+
+    torch.manual_seed(0)
+    model = never_terminates(GermModel(GermConfig.from_preset("tiny", pretrained_backbone=False)))
+    ckpt = save_pretrained(model, tmp_path / "ckpt")
+    common = dict(families=("go_to",), episodes=1, seed=4, image_size=64, max_seconds=1.2, workers=1)
+
+    def steps_of(out, **kw):
+        (res,) = collect(CollectConfig(out=tmp_path / out, **common, **kw), progress=False)
+        assert "error" not in res, res
+        with eb.EpisodeBagReader(tmp_path / out / res["episode_id"]) as r:
+            return r.meta, r.read_steps()
+
+    _, expert = steps_of("expert", driver="expert")
+    meta, mixed = steps_of("beta1", driver="dagger", policy=str(ckpt), beta=1.0)
+    assert (meta.driver, meta.source) == ("dagger", "auto")
+    assert np.allclose(mixed.commands, expert.commands) and np.allclose(mixed.expert_commands, expert.commands)
+
+    _, dag = steps_of("beta0", driver="dagger", policy=str(ckpt), beta=0.0)
+    assert expert.expert_commands is None and dag.expert_commands.shape == dag.commands.shape
+    assert np.allclose(dag.expert_commands[0], expert.commands[0])  # same first state, same label
+    assert np.allclose(action_tokenizer.decode(action_tokenizer.encode(dag.commands)), dag.commands, atol=1e-5)
+    assert not np.allclose(dag.commands, dag.expert_commands)
+    ds = EpisodeDataset(tmp_path / "beta0", progress=False)
+    assert ds.is_demo_mask().all()
+    assert ds[0]["actions"].tolist() == action_tokenizer.encode(dag.expert_commands[0]).tolist()

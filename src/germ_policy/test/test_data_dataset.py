@@ -12,7 +12,7 @@ from germ_policy.data import episode_bag as eb
 from germ_policy.data.dataset import (
     INDEX_FILE, EpisodeDataset, collate, index_bags, mc_returns, mix_sampler, step_frame_windows)
 
-from episode_fixtures import write_episode
+from episode_fixtures import episode_stream, write_episode
 
 # write_episode: 2 s episodes, frames at 10 Hz carry their index in red, 10 steps.
 
@@ -143,3 +143,42 @@ def test_mix_sampler_draws_demos_at_the_given_ratio(tmp_path):
     assert list(mix_sampler(ds, 0.25, 50, seed=1)) == list(mix_sampler(ds, 0.25, 50, seed=1))
     with pytest.raises(ValueError, match="demo_ratio"):
         mix_sampler(ds, demo_ratio=1.2)
+
+
+def test_expert_labels_replace_the_executed_commands_as_a_demo(tmp_path):
+    """A DAgger bag (policy drove, timed out) trains on its /expert_command labels, as a demo of reward 1;
+    with expert_labels=False it is the auto episode it was."""
+    write_episode(tmp_path, "dagger", source="auto", final=eb.TIMEOUT, seed=3, expert=True)
+    with eb.EpisodeBagReader(tmp_path / "dagger") as r:
+        steps = r.read_steps()
+    assert steps.expert_commands.shape == steps.commands.shape
+    assert (steps.expert_commands[:, 1] == 0.2).all() and (steps.commands[:, 1] == 0.0).all()
+
+    ds = EpisodeDataset(tmp_path, progress=False, gamma=0.9)
+    assert ds.is_demo_mask().all()
+    by_step = {ds[i]["step"]: ds[i] for i in range(len(ds))}
+    assert by_step[4]["actions"].tolist() == action_tokenizer.encode(steps.expert_commands[4]).tolist()
+    assert by_step[4]["is_demo"] is True and by_step[4]["mc_return"].item() == pytest.approx(0.9 ** 5)
+    assert by_step[9]["reward"].item() == 1.0
+
+    executed = EpisodeDataset(tmp_path, progress=False, expert_labels=False)
+    s = {executed[i]["step"]: executed[i] for i in range(len(executed))}
+    assert s[4]["actions"].tolist() == action_tokenizer.encode(steps.commands[4]).tolist()
+    assert s[4]["is_demo"] is False and s[9]["reward"].item() == 0.0 and not executed.is_demo_mask().any()
+
+
+def test_expert_labels_missing_for_some_commands_is_a_bad_bag(tmp_path):
+    meta = eb.EpisodeMeta("half_labelled", family="go_to", instruction="Go to the red cube.", source="auto")
+    with eb.EpisodeBagWriter(tmp_path, meta) as w:
+        labels = 0
+        for topic, stamp, msg in episode_stream(meta, expert=True):
+            if topic == eb.EXPERT_TOPIC:
+                labels += 1
+                if labels == 3:
+                    continue  # one tick without its label
+            w.write(topic, stamp, msg)
+        w.close(outcome="success", reward=1.0)
+    write_episode(tmp_path, "fine", seed=1)
+    ds = EpisodeDataset(tmp_path, progress=False)
+    assert len(ds) == 10 and [name for name, _ in ds.skipped] == ["half_labelled"]
+    assert "9 /expert_command labels for 10 commands" in ds.skipped[0][1]

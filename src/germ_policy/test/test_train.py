@@ -137,3 +137,24 @@ def test_step_batches_keep_the_demo_ratio_and_split_across_ranks():
     r1 = list(StepBatchSampler(is_demo, 0.75, 16, seed=3, start=0, steps=5, rank=1, world=2))
     for k in range(5):
         assert sorted(r0[k] + r1[k]) == sorted(full[k]) and len(r0[k]) == 8
+
+
+def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
+    """--init RUN: a new run (step 0, fresh optimizer) whose weights start as RUN's; lr 0 keeps them."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = tmp_path / "base"
+    subprocess.run(trainer_cmd(base, text_cache, "--steps", "2"), check=True, env=env, capture_output=True, timeout=300)
+    tuned = tmp_path / "tuned"
+    out = subprocess.run(trainer_cmd(tuned, text_cache, "--steps", "2", "--init", str(base), "--lr", "0"),
+                         check=True, env=env, capture_output=True, text=True, timeout=300)
+    assert f"weights from {base}" in out.stdout
+    a, b = final_weights(base), final_weights(tuned)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    fresh = tmp_path / "fresh"
+    subprocess.run(trainer_cmd(fresh, text_cache, "--steps", "2", "--lr", "0"), check=True, env=env,
+                   capture_output=True, timeout=300)
+    assert not all(torch.equal(a[k], final_weights(fresh)[k]) for k in a)  # without --init: other weights
+
+    other = subprocess.run(trainer_cmd(tmp_path / "other", text_cache, "--steps", "1", "--init", str(base),
+                                       "--model", "rt1"), env=env, capture_output=True, text=True, timeout=300)
+    assert other.returncode != 0 and "its model config differs" in other.stderr

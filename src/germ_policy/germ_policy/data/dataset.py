@@ -20,6 +20,13 @@ skipped; they never stop a training run.
     is_demo     bool: source == "demo"
     episode     str, step int
 
+A bag with expert labels (/expert_command, from ``collect --driver dagger``)
+trains on those labels instead of the executed commands, and counts as a
+demonstration of reward 1: the states are the policy's, the actions the
+expert's, who succeeds from them (DAgger's relabelling).  The reward of the
+executed commands does not belong to the labels, so it is not used; set
+``expert_labels=False`` to train on what was executed, with its real reward.
+
 ``mix_sampler`` draws demos and sub-optimal samples at a fixed ratio (the
 paper: 75.69 % / 24.31 %).
 """
@@ -59,6 +66,7 @@ class DataConfig:
     cache_episodes: int | None = 64  # decoded episodes kept per process (LRU); None = all
     families: tuple[str, ...] | None = None  # keep only these task families
     sources: tuple[str, ...] | None = None   # keep only these sources (demo / auto / eval)
+    expert_labels: bool = True       # bags with /expert_command: learn those labels, as demos
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -90,6 +98,7 @@ class BagEntry:
     reward: float = 0.0                        # from the final EpisodeStatus
     outcome: str = ""
     fingerprint: list = field(default_factory=list)
+    expert_labels: bool = False                # has /expert_command (DAgger); older indexes lack it
 
     @property
     def name(self) -> str:
@@ -115,7 +124,8 @@ def inspect_bag(bag: Path) -> BagEntry:
                 path=str(bag), ok=True, meta=asdict(r.meta), steps=len(steps.commands),
                 frames=len(steps.frames), image_hw=tuple(steps.frames.shape[1:3]),
                 size_bytes=r.size_bytes, duration_s=r.duration_s, reward=steps.reward,
-                outcome=steps.outcome, fingerprint=_fingerprint(bag))
+                outcome=steps.outcome, fingerprint=_fingerprint(bag),
+                expert_labels=steps.expert_commands is not None)
     except (BagError, OSError, ValueError) as exc:
         return BagEntry(path=str(bag), ok=False, error=str(exc), fingerprint=_fingerprint(bag))
 
@@ -237,9 +247,15 @@ class EpisodeDataset(Dataset):
         ep = int(np.searchsorted(self._offsets, index, side="right") - 1)
         return ep, int(index - self._offsets[ep])
 
+    def _relabelled(self, entry: BagEntry) -> bool:
+        return self.cfg.expert_labels and entry.expert_labels
+
+    def _is_demo(self, entry: BagEntry) -> bool:
+        return entry.meta.get("source") == "demo" or self._relabelled(entry)
+
     def is_demo_mask(self) -> np.ndarray:
-        """Per sample: does it come from a demonstration (source == demo)?"""
-        demo = np.array([e.meta.get("source") == "demo" for e in self.episodes])
+        """Per sample: does it come from a demonstration (source == demo, or expert labels)?"""
+        demo = np.array([self._is_demo(e) for e in self.episodes])
         return np.repeat(demo, [e.steps for e in self.episodes])
 
     def episode_frames(self, ep: int) -> np.ndarray:
@@ -260,8 +276,13 @@ class EpisodeDataset(Dataset):
             import cv2  # only needed when resizing
             s = self.cfg.image_size
             frames = np.stack([cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in frames])
-        dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(steps.commands),
-                       mc_return=mc_returns(len(steps.commands), steps.reward, self.cfg.gamma), reward=steps.reward)
+        commands, reward = steps.commands, steps.reward
+        if self._relabelled(entry):
+            if steps.expert_commands is None:
+                raise BagError(f"{entry.name}: the index says it has expert labels, the bag has none")
+            commands, reward = steps.expert_commands, 1.0
+        dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
+                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -293,7 +314,7 @@ class EpisodeDataset(Dataset):
             "reward": torch.tensor(dec.reward if last else 0.0, dtype=torch.float32),
             "done": torch.tensor(1.0 if last else 0.0, dtype=torch.float32),
             "mc_return": torch.tensor(dec.mc_return[t], dtype=torch.float32),
-            "is_demo": entry.meta.get("source") == "demo",
+            "is_demo": self._is_demo(entry),
             "episode": entry.meta.get("episode_id", entry.name),
             "step": t,
         }

@@ -57,10 +57,12 @@ TOPICS: dict[str, str] = {
     "/high_level_command": "quard_msgs/msg/HighLevelCommand",
     "/episode/status": "quard_msgs/msg/EpisodeStatus",
     "/joint_targets": "quard_msgs/msg/JointTargets",
+    "/expert_command": "quard_msgs/msg/HighLevelCommand",  # DAgger labels (collect --driver dagger)
 }
-OPTIONAL_TOPICS = frozenset({"/joint_targets"})
+OPTIONAL_TOPICS = frozenset({"/joint_targets", "/expert_command"})
 REQUIRED_TOPICS = tuple(t for t in TOPICS if t not in OPTIONAL_TOPICS)
 IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC = "/camera/image_raw", "/high_level_command", "/episode/status"
+EXPERT_TOPIC = "/expert_command"
 
 # quard_msgs/msg/EpisodeStatus state constants.
 RUNNING, SUCCESS, FAILURE, TIMEOUT, IDLE = 0, 1, 2, 3, 4
@@ -434,8 +436,8 @@ class EpisodeBagReader:
 
     def read_steps(self) -> "EpisodeSteps":
         """Decode what training needs: frames, commands (one per policy tick), final status."""
-        frames, frame_t, cmds, cmd_t, final = [], [], [], [], None
-        for topic, t, msg in self.messages((IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC)):
+        frames, frame_t, cmds, cmd_t, expert, final = [], [], [], [], [], None
+        for topic, t, msg in self.messages((IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC, EXPERT_TOPIC)):
             if topic == IMAGE_TOPIC:
                 if msg.encoding != "rgb8":
                     raise BagError(f"{self.path.name}: image encoding {msg.encoding!r}, expected rgb8")
@@ -444,16 +446,21 @@ class EpisodeBagReader:
             elif topic == COMMAND_TOPIC:
                 cmds.append(command_vector(msg))
                 cmd_t.append(t)
+            elif topic == EXPERT_TOPIC:
+                expert.append(command_vector(msg))
             elif msg.state in OUTCOME_OF_STATE:
                 final = msg
         if not frames or not cmds:
             raise BagError(f"{self.path.name}: no camera frames or no commands ({len(frames)} / {len(cmds)})")
         if final is None:
             raise BagError(f"{self.path.name}: no final episode status (success / failure / timeout)")
+        if expert and len(expert) != len(cmds):  # a label per executed command, or no labels at all
+            raise BagError(f"{self.path.name}: {len(expert)} {EXPERT_TOPIC} labels for {len(cmds)} commands")
         return EpisodeSteps(
             frames=np.stack(frames), frame_t=np.asarray(frame_t, dtype=np.int64),
             commands=np.stack(cmds).astype(np.float32), command_t=np.asarray(cmd_t, dtype=np.int64),
-            reward=float(final.reward), outcome=OUTCOME_OF_STATE[final.state])
+            reward=float(final.reward), outcome=OUTCOME_OF_STATE[final.state],
+            expert_commands=np.stack(expert).astype(np.float32) if expert else None)
 
     def close(self) -> None:
         self._reader.close()
@@ -474,6 +481,7 @@ class EpisodeSteps:
     command_t: np.ndarray   # [T] ns
     reward: float
     outcome: str
+    expert_commands: np.ndarray | None = None  # [T, 12] DAgger labels of the same ticks, if recorded
 
     def frame_index_per_step(self) -> np.ndarray:
         """For each command, the latest frame at or before it (the first frame if none yet)."""
