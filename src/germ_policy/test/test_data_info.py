@@ -15,6 +15,7 @@ def make_dataset(root):
     write_episode(root, "d1", source="demo", family="go_to", seed=1, seconds=3.0)
     write_episode(root, "a0", source="auto", family="stop", final=eb.FAILURE, seed=2)
     write_episode(root, "a1", source="auto", family="stop", final=eb.TIMEOUT, seed=3)
+    write_episode(root, "g0", source="auto", family="go_through", final=eb.TIMEOUT, seed=4, expert=True)  # DAgger
     (root / eb.PARTIAL_DIR / "killed").mkdir(parents=True)
 
 
@@ -25,9 +26,12 @@ def test_summary_counts(tmp_path):
     assert go_to["episodes"] == 2 and go_to["success"] == 2 and go_to["demo"] == 2
     assert go_to["frames"] == 20 + 30 and go_to["steps"] == 10 + 15 and go_to["demo_steps"] == 25
     assert stop["failure"] == 1 and stop["timeout"] == 1 and stop["auto"] == 2 and "demo" not in stop
-    assert s["total"]["episodes"] == 4 and s["total"]["bytes"] > 0
+    dagger = s["families"]["go_through"]
+    assert dagger["labelled"] == 1 and dagger["auto"] == 1 and dagger["demo_steps"] == 10  # trained on as demos
+    assert go_to["labelled"] == 0 and stop["labelled"] == 0
+    assert s["total"]["episodes"] == 5 and s["total"]["bytes"] > 0
     assert [name for name, _ in s["skipped"]] == ["killed"]
-    assert s["not_successful"] == [("synthetic", 2)]  # the failure and the timeout
+    assert s["not_successful"] == [("synthetic", 3)]  # the failure and the two timeouts
 
 
 def test_main_prints_table_and_writes_chart(tmp_path, capsys):
@@ -38,7 +42,7 @@ def test_main_prints_table_and_writes_chart(tmp_path, capsys):
     assert "go_to" in out and "stop" in out and "killed" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["total"]["episodes"] == 4
+    assert summary["total"]["episodes"] == 5 and summary["total"]["labelled"] == 1
 
 
 def test_missing_folder_is_a_clear_error(tmp_path, capsys):

@@ -32,7 +32,8 @@ def summarize(entries: list[BagEntry]) -> dict:
         c[e.meta.get("source", "?")] += 1
         c["frames"] += e.frames
         c["steps"] += e.steps
-        c["demo_steps"] += e.steps if e.meta.get("source") == "demo" else 0
+        c["labelled"] += e.expert_labels  # DAgger bags: training takes their expert labels as demos
+        c["demo_steps"] += e.steps if e.meta.get("source") == "demo" or e.expert_labels else 0
         c["bytes"] += e.size_bytes
         c["seconds"] += e.duration_s
     total = sum(fam.values(), Counter())
@@ -43,7 +44,7 @@ def summarize(entries: list[BagEntry]) -> dict:
 
 
 def format_table(summary: dict) -> str:
-    cols = ["episodes", *OUTCOMES, *SOURCES, "frames", "steps"]
+    cols = ["episodes", *OUTCOMES, *SOURCES, "labelled", "frames", "steps"]
     head = f"{'family':<12}" + "".join(f"{c:>9}" for c in cols) + f"{'MB':>9}{'h':>7}"
     lines = [head, "-" * len(head)]
     rows = [*summary["families"].items(), ("total", summary["total"])]
