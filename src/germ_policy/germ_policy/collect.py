@@ -69,6 +69,8 @@ class CollectConfig:
     driver: str = "expert"
     policy: str = ""                   # checkpoint for driver=policy / dagger
     beta: float = 0.25                 # dagger: chance per tick that the expert's command is executed
+    label_memory_s: float = 1.2        # dagger: the labelling expert forgets a target out of view this
+                                       # long (the policy's 6-tick image history); 0 = fully privileged
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -94,6 +96,8 @@ class CollectConfig:
             raise ValueError(f"--driver {self.driver} needs --policy CKPT")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if not (self.label_memory_s >= 0 and math.isfinite(self.label_memory_s)):
+            raise ValueError(f"label_memory_s must be >= 0, got {self.label_memory_s}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -209,18 +213,21 @@ class DaggerDriver:
     Each tick executes the expert's command with probability ``beta`` and the policy's
     otherwise (their mixture policy), and keeps the expert's command in ``label`` for
     the bag's /expert_command.  The expert is asked every tick, so its own state (the
-    search latch) follows the states the mixture really visits.
+    search latch) follows the states the mixture really visits, and it forgets a target
+    that has left the view for longer than the policy's image memory (``label_memory_s``):
+    labels then say what the frames can explain.
     """
 
     def __init__(self, scene, job: Job, cfg: CollectConfig):
+        from quard_sim.tasks.expert import Expert, ExpertConfig
         self.policy = PolicyDriver(scene, job, cfg)
-        self.expert = ExpertDriver(scene, job, cfg)
+        self.expert = Expert(scene, ExpertConfig(forget_after_s=cfg.label_memory_s))
         self.rng = np.random.default_rng([job.seed, 0xDA66])  # reproducible per episode
         self.beta = cfg.beta
         self.label: np.ndarray | None = None
 
     def act(self, state, frame: np.ndarray) -> np.ndarray:
-        self.label = cs.clamp(self.expert.act(state, frame))
+        self.label = cs.clamp(self.expert.act(state))
         cmd = self.policy.act(state, frame)  # always: keeps the policy's frame history whole
         return self.label if self.rng.random() < self.beta else cmd
 
@@ -429,6 +436,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--policy", default="", help="checkpoint directory for --driver policy / dagger")
     ap.add_argument("--beta", type=float, default=d.beta,
                     help="dagger: chance per tick of executing the expert's command instead of the policy's")
+    ap.add_argument("--label-memory-s", type=float, default=d.label_memory_s,
+                    help="dagger: the labelling expert searches again for a target out of view this long "
+                         "(0 = fully privileged labels)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -442,7 +452,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     out = a.out or Path("bags") / driver
     families = tuple(f.strip() for f in a.families.split(",") if f.strip())
     return replace(d, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
-                   driver=driver, policy=a.policy, beta=a.beta, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

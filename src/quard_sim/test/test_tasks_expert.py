@@ -7,7 +7,7 @@ import pytest
 
 from low_level_ctrl import command_space as cs
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.expert import Expert
+from quard_sim.tasks.expert import Expert, ExpertConfig
 from quard_sim.tasks.instructions import with_words
 from quard_sim.tasks.kinematic_world import KinematicWorld
 from quard_sim.tasks.path_planner import Circle, GridPlanner, Rect, clearance
@@ -168,3 +168,22 @@ def test_expert_turns_the_short_way_to_a_target_in_view():
     scene = _facing(make_scene("distinguish", 4), -20)      # in view, on the right
     _, cmds, _ = rollout(scene)
     assert cmds[0][I["wz"]] < 0
+
+
+def test_expert_with_a_memory_searches_again_for_a_target_long_out_of_view():
+    """forget_after_s (DAgger labels): a target that left the view turns the short way while the
+    policy's frames still hold it, then the search starts again; the demo expert never forgets."""
+    scene = make_scene("distinguish", 4)
+    seen_at = KinematicWorld(_facing(scene, -20)).task_state()             # in view, on the right
+    lost = lambda t: dataclasses.replace(KinematicWorld(_facing(scene, -120)).task_state(), t=t)
+    for memory in (0.0, 1.2):
+        expert = Expert(scene, ExpertConfig(forget_after_s=memory))
+        assert expert.act(seen_at)[I["wz"]] < 0 and expert.seen
+        for t in (0.2, 0.6, 1.2):                                            # 1.2 s or less out of view
+            assert expert.act(lost(t))[I["wz"]] < 0, (memory, t)            # short way: right
+        late = expert.act(lost(1.4))
+        if memory:
+            assert expert.phase == "search" and late[I["wz"]] == pytest.approx(expert.w_max)
+            assert late[I["vx"]] == late[I["vy"]] == 0.0
+        else:
+            assert late[I["wz"]] < 0 and expert.seen

@@ -18,7 +18,9 @@ on.  Turning the short way to a target behind the robot uses knowledge the camer
 does not have: a policy imitating it from images sees the same frames followed by
 left turns in some demos and right turns in others, and learnt to turn either way
 (its turn direction matched the expert's on ~50 % of held-out steps).  Once seen,
-the target is in the image history and the privileged behaviour below follows.
+the target is in the image history and the privileged behaviour below follows.  With
+``forget_after_s`` (DAgger labels) a target out of view for longer than the policy's
+image memory is searched for again.
 
 Speed word -> cruise speed and turn rate (vocabulary.SPEED_WORDS / TURN_RATES);
 gait word -> theta1..3 (command_space.GAITS).  terminate = 1 once the
@@ -62,6 +64,12 @@ class ExpertConfig:
     search_view: float = math.radians(30)  # |bearing| below which the target counts as seen
                                     # (the head camera sees +-37.5 deg; a margin keeps it in frame)
     search_rate_stop: float = 1.2   # rad/s, stop searches at this rate whatever the speed word
+    # > 0: forget a target that has been outside the camera's view (camera_half_fov) this long
+    # and search again. DAgger labels use the policy's image memory (6 ticks, 1.2 s) here: in
+    # the policy's own states the target is often out of view, and turning the short way to it
+    # is knowledge no frame holds (59 % of the expert's turns in rt1's rollouts). 0: never.
+    forget_after_s: float = 0.0
+    camera_half_fov: float = math.radians(37.5)  # the head camera's +-37.5 deg (fovy 75, square)
     standoff: float = 0.42          # m, goal distance from the target's surface (success reach: 0.65)
     goal_tol: float = 0.12          # m, close enough to the goal point: stop and face
     face_tol: float = math.radians(4)   # heading error at which the final turn stops
@@ -110,6 +118,7 @@ class Expert:
         self.goal: tuple[float, float] | None = None
         self.done = False
         self.seen = False
+        self.last_in_view = -math.inf   # sim time the target was last inside the camera's view
         self.phase = "start"
 
     # ------------------------------------------------------------------ public
@@ -118,9 +127,14 @@ class Expert:
         if self.done or self.check.update(s).status.name == "SUCCESS":
             self.done = True
             return self._command(0.0, 0.0, 0.0, s, terminate=True)
+        stop = self.scene.family == "stop"
+        off = abs(bearing(s, s.ball_xy if stop else self.scene.target.xy))
+        if off < self.cfg.camera_half_fov:
+            self.last_in_view = s.t
+        elif self.seen and 0 < self.cfg.forget_after_s < s.t - self.last_in_view:
+            self.seen = False            # out of view, and out of the image history: look again
         if not self.seen:
-            stop = self.scene.family == "stop"
-            self.seen = abs(bearing(s, s.ball_xy if stop else self.scene.target.xy)) < self.cfg.search_view
+            self.seen = off < self.cfg.search_view
             if not self.seen:
                 self.phase = "search"    # the ball will not wait for a slow look round
                 return self._command(0.0, 0.0, self.cfg.search_rate_stop if stop else self.w_max, s)
