@@ -13,7 +13,8 @@ Reproducible and resumable: the batch of step k and every random draw inside it
 depend only on (seed, k, rank), so ``--resume`` after a kill continues exactly
 the run that would have happened.  Checkpoints (model + target + optimizer as
 safetensors, config and trainer state as JSON) are written to a temp folder and
-renamed, then ``latest.json`` is replaced atomically.
+renamed, then ``latest.json`` is replaced atomically.  ``--init CKPT`` fine-tunes:
+a new run whose weights start as CKPT's.
 
 DDP: run under ``torchrun --nproc_per_node N -m germ_policy.train ...`` (gloo on
 CPU, NCCL on CUDA).  The global batch (``--batch-size``) is split across ranks.
