@@ -47,7 +47,10 @@ def test_live_graph_bag_equals_collector_bag_format(tmp_path, monkeypatch):
     a, b = third_party_decode(live), third_party_decode(collected)
     assert {t: ty for t, (ty, _) in a.items()} == {t: ty for t, (ty, _) in b.items()} == eb.TOPICS
     for topic in eb.TOPICS:
-        assert a[topic][1] > 0 and b[topic][1] > 0, topic
+        if topic == eb.EXPERT_TOPIC:  # DAgger labels: registered in every bag, written only by --driver dagger
+            assert a[topic][1] == b[topic][1] == 0
+        else:
+            assert a[topic][1] > 0 and b[topic][1] > 0, topic
     with eb.EpisodeBagReader(live) as rl, eb.EpisodeBagReader(collected) as rc:
         assert (rl.meta.family, rl.meta.seed, rl.meta.instruction) == (rc.meta.family, rc.meta.seed, rc.meta.instruction)
         assert rl.meta.outcome in ("success", "failure", "timeout") and rl.meta.driver == "live"
