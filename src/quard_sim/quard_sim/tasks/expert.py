@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from low_level_ctrl import command_space as cs
+from quard_sim.robot_model import ModelConfig
 from quard_sim.tasks import vocabulary as V
 from quard_sim.tasks.path_planner import Circle, GridPlanner, PlannerConfig, Rect
 from quard_sim.tasks.scenes import Scene, SceneObject
@@ -69,7 +70,8 @@ class ExpertConfig:
     # the policy's own states the target is often out of view, and turning the short way to it
     # is knowledge no frame holds (59 % of the expert's turns in rt1's rollouts). 0: never.
     forget_after_s: float = 0.0
-    camera_half_fov: float = math.radians(37.5)  # the head camera's +-37.5 deg (fovy 75, square)
+    # the head camera's half view (its frames are square, so horizontal = vertical fov)
+    camera_half_fov: float = math.radians(ModelConfig().head_cam_fovy_deg / 2)
     standoff: float = 0.42          # m, goal distance from the target's surface (success reach: 0.65)
     goal_tol: float = 0.12          # m, close enough to the goal point: stop and face
     face_tol: float = math.radians(4)   # heading error at which the final turn stops
