@@ -119,6 +119,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
     """Run one episode to its end; the policy sees the head camera exactly as in the bags."""
     from germ_policy.policy_runtime import PolicyRuntime, RuntimeConfig
     from quard_sim.tasks.episode import Episode, EpisodeConfig
+    from quard_sim.tasks.episode_trace import EpisodeTrace
     from quard_sim.tasks.expert import Expert
     from quard_sim.tasks.scenes import SceneConfig
     from quard_sim.tasks.success import SuccessConfig
@@ -163,15 +164,16 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             on_frame(world.time, world.render("head"))
             return runtime.decide(world.time)
 
+    trace = EpisodeTrace(scene)
     try:
-        report = ep.run(act, on_frame=on_frame)
+        report = ep.run(act, on_frame=on_frame, on_tick=trace.add)
     finally:
         if writer:
             writer.close()
         ep.close()
     return {**dataclasses.asdict(job), "family": report.family, "instruction": report.instruction,
             "status": report.status.name.lower(), "success": report.status.name == "SUCCESS",
-            "detail": report.detail, "elapsed": round(report.elapsed, 2)}
+            "detail": report.detail, "elapsed": round(report.elapsed, 2), "trace": trace.summary()}
 
 
 def _work(args):
@@ -196,6 +198,28 @@ def summarise(results: list[dict]) -> dict:
             "invalid_episodes": len(invalid)}
 
 
+def failure_table(results: list[dict]) -> list[str]:
+    """How the episodes ended, per family, with the in-process traces (episode_trace.py):
+    a timeout that spent >= 80 % of its ticks turning on the spot spun past its target."""
+    traced = [r for r in results if r.get("trace") and r["status"] != "invalid"]
+    if not traced:
+        return []
+    lines = ["", "## How episodes ended", "",
+             "| family | success | timeout | of which spinning | other failure | target in view | min distance (m) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for f in sorted({r["family"] for r in traced}, key=lambda f: FAMILIES.index(f) if f in FAMILIES else 99):
+        rs = [r for r in traced if r["family"] == f]
+        timeouts = [r for r in rs if r["status"] == "timeout"]
+        spinning = sum(r["trace"]["spin_frac"] >= 0.8 for r in timeouts)
+        view = sum(r["trace"]["in_view_frac"] for r in rs) / len(rs)
+        dist = sorted(r["trace"]["min_dist_m"] for r in rs)[len(rs) // 2]
+        lines.append(f"| {f} | {sum(r['success'] for r in rs)} | {len(timeouts)} | {spinning} | "
+                     f"{sum(r['status'] == 'failure' for r in rs)} | {100 * view:.0f}% | {dist:.2f} |")
+    lines += ["", "Target in view: mean share of ticks with the target inside the head camera's view; "
+              "min distance: median over the episodes of the closest approach to the target's surface."]
+    return lines
+
+
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
     import matplotlib
     matplotlib.use("Agg")
@@ -216,6 +240,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     if summary["invalid_episodes"]:
         lines += ["", f"{summary['invalid_episodes']} episode(s) had instructions that could not be grounded "
                   "(see results.json)."]
+    lines += failure_table(results)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.2))
     fams = list(summary["per_family"])

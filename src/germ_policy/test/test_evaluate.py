@@ -43,7 +43,13 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
     assert data["results"][0]["family"] == "distinguish" and data["results"][0]["status"] != "invalid"
     assert summary["invalid_episodes"] == 1 and set(summary["per_family"]) == {"distinguish", "go_to"}
     assert (tmp_path / "out" / "success.png").stat().st_size > 1000
-    assert "| distinguish |" in (tmp_path / "out" / "results.md").read_text()
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "| distinguish |" in md
+    # the failure analysis: the expert faced its box, so the box was in view; the 1 s go_to timed out
+    trace = data["results"][0]["trace"]
+    assert data["results"][0]["success"] and trace["in_view_frac"] > 0 and trace["first_seen_s"] is not None
+    assert "trace" not in data["results"][1]
+    assert "## How episodes ended" in md and "| go_to | 0 | 1 |" in md
     assert len(list((tmp_path / "out" / "videos").glob("*.mp4"))) == 1
 
 

@@ -1,0 +1,64 @@
+"""What a driver did relative to its target, tick by tick: the failure analysis of an episode.
+
+A success rate says that episodes failed; this says how.  Fed every policy tick
+(``Episode.run(on_tick=trace.add)``), it keeps, per episode:
+
+* ``in_view_frac``  - share of ticks with the target inside the head camera's view
+* ``spin_frac``     - share of ticks commanding a turn on the spot (|wz| > 0.2 rad/s, no walking)
+* ``first_seen_s``  - when the target first came into view (None: never)
+* ``min_dist_m`` / ``final_dist_m`` - distance from the target's surface (for stop: the ball's centre)
+
+A timed-out episode with ``spin_frac`` near 1 and ``in_view_frac`` near the
+camera's share of a full turn (75 / 360) spun past its target again and again:
+a perception / grounding failure, not a walking one.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from low_level_ctrl import command_space as cs
+from quard_sim.robot_model import ModelConfig
+from quard_sim.tasks.scenes import Scene
+from quard_sim.tasks.success import TaskState, bearing
+
+HALF_FOV = math.radians(ModelConfig().head_cam_fovy_deg / 2)   # square frames: horizontal = vertical
+SPIN_WZ, WALK_V = 0.2, 0.1                                        # rad/s, m/s
+
+
+@dataclass
+class EpisodeTrace:
+    scene: Scene
+    ticks: int = 0
+    in_view: int = 0
+    spinning: int = 0
+    first_seen_s: float | None = None
+    min_dist_m: float = math.inf
+    final_dist_m: float = math.nan
+
+    def add(self, record) -> None:
+        """One ``StepRecord`` (state, command, report) of ``Episode.run``."""
+        self.add_tick(record.state, record.command)
+
+    def add_tick(self, state: TaskState, command) -> None:
+        target = self.scene.target
+        ball = self.scene.spec.family == "stop"
+        xy = state.ball_xy if ball and state.ball_xy is not None else target.xy
+        dist = math.dist(state.base_xy, xy) - (0.0 if ball else target.half)
+        self.ticks += 1
+        if abs(bearing(state, xy)) <= HALF_FOV:
+            self.in_view += 1
+            if self.first_seen_s is None:
+                self.first_seen_s = round(state.t, 2)
+        i = cs.INDEX
+        walking = math.hypot(float(command[i["vx"]]), float(command[i["vy"]])) >= WALK_V
+        self.spinning += int(not walking and abs(float(command[i["wz"]])) > SPIN_WZ)
+        self.min_dist_m = min(self.min_dist_m, dist)
+        self.final_dist_m = dist
+
+    def summary(self) -> dict:
+        n = max(self.ticks, 1)
+        return {"in_view_frac": round(self.in_view / n, 3), "spin_frac": round(self.spinning / n, 3),
+                "first_seen_s": self.first_seen_s,
+                "min_dist_m": round(self.min_dist_m, 2) if self.ticks else None,
+                "final_dist_m": round(self.final_dist_m, 2) if self.ticks else None}
