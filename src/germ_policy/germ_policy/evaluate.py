@@ -4,7 +4,9 @@ Runs seeded episodes of the task families with a driver (a GeRM checkpoint,
 or the privileged expert as a reference) and writes, into ``--out``:
 
 * ``results.json`` - every episode (family, seed, instruction, outcome) and the rates
-* ``results.md``   - the per-family success table
+* ``results.md``   - the per-family success table, and how the episodes ended (timeouts spent
+  spinning on the spot, share of ticks with the target in view, closest approach; from the
+  per-episode ``trace`` of quard_sim.tasks.episode_trace, in-process runs only)
 * ``success.png``  - the same as a bar chart
 * ``videos/``      - head camera beside a chase view for the first ``--videos`` episodes
 
