@@ -202,7 +202,8 @@ def summarise(results: list[dict]) -> dict:
 
 def failure_table(results: list[dict]) -> list[str]:
     """How the episodes ended, per family, with the in-process traces (episode_trace.py):
-    a timeout that spent >= 80 % of its ticks turning on the spot spun past its target."""
+    a timeout that spent >= 80 % of its ticks turning on the spot counts as spinning (with the
+    target in view on ~21 % of its ticks, it turned past the target again and again)."""
     traced = [r for r in results if r.get("trace") and r["status"] != "invalid"]
     if not traced:
         return []
