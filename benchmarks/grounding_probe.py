@@ -26,8 +26,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from quard_sim.robot_model import ModelConfig
+
 CLASSES = ("out of view", "left", "centre", "right")
-HALF_VIEW, CENTRE = 37.5, 10.0   # deg: the head camera's half view; the "centre" band
+HALF_VIEW = math.degrees(ModelConfig().head_cam_half_view)   # deg, 37.5
+CENTRE = 10.0                                                 # deg, half width of the "centre" band
 
 
 def render_frames(n_scenes: int, seed0: int, rng: random.Random):

@@ -185,11 +185,16 @@ def _work(args):
 
 
 # ------------------------------------------------------------------ reporting
+def family_order(families) -> list[str]:
+    """The distinct families, in FAMILIES order (others last)."""
+    return sorted(set(families), key=lambda f: FAMILIES.index(f) if f in FAMILIES else len(FAMILIES))
+
+
 def summarise(results: list[dict]) -> dict:
     """Per-family rates; episodes whose instruction could not be grounded are counted apart."""
     invalid = [r for r in results if r["status"] == "invalid"]
     results = [r for r in results if r["status"] != "invalid"]
-    fams = sorted({r["family"] for r in results}, key=lambda f: FAMILIES.index(f) if f in FAMILIES else 99)
+    fams = family_order(r["family"] for r in results)
     rates = {}
     for f in fams:
         rs = [r for r in results if r["family"] == f]
@@ -210,7 +215,7 @@ def failure_table(results: list[dict]) -> list[str]:
     lines = ["", "## How episodes ended", "",
              "| family | success | timeout | of which spinning | other failure | target in view | min distance (m) |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for f in sorted({r["family"] for r in traced}, key=lambda f: FAMILIES.index(f) if f in FAMILIES else 99):
+    for f in family_order(r["family"] for r in traced):
         rs = [r for r in traced if r["family"] == f]
         timeouts = [r for r in rs if r["status"] == "timeout"]
         spinning = sum(r["trace"]["spin_frac"] >= 0.8 for r in timeouts)

@@ -22,7 +22,7 @@ from quard_sim.robot_model import ModelConfig
 from quard_sim.tasks.scenes import Scene
 from quard_sim.tasks.success import TaskState, bearing
 
-HALF_FOV = math.radians(ModelConfig().head_cam_fovy_deg / 2)   # square frames: horizontal = vertical
+HALF_FOV = ModelConfig().head_cam_half_view
 SPIN_WZ, WALK_V = 0.2, 0.1                                        # rad/s, m/s
 
 

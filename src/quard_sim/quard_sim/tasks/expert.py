@@ -70,8 +70,7 @@ class ExpertConfig:
     # the policy's own states the target is often out of view, and turning the short way to it
     # is knowledge no frame holds (59 % of the expert's turns in rt1's rollouts). 0: never.
     forget_after_s: float = 0.0
-    # the head camera's half view (its frames are square, so horizontal = vertical fov)
-    camera_half_fov: float = math.radians(ModelConfig().head_cam_fovy_deg / 2)
+    camera_half_fov: float = ModelConfig().head_cam_half_view   # rad, the head camera's half view
     standoff: float = 0.42          # m, goal distance from the target's surface (success reach: 0.65)
     goal_tol: float = 0.12          # m, close enough to the goal point: stop and face
     face_tol: float = math.radians(4)   # heading error at which the final turn stops
