@@ -8,6 +8,10 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     dataset bins; EMA target net on all 7 images gives the TD targets (next dim on s_t,
     first dim on s_{t+1} = images[1:]); Q-Transformer loss + MoE balancing loss.
   * imitation models (germ_no_rl, rt1): cross-entropy over bins + MoE balancing loss.
+  * with ``--grounding-weight W`` (any model): + W x cross-entropy of a linear head that names
+    the instructed target's place (out of view / left / centre / right) from each state
+    frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
+    for --resume but is not part of the policy.
 
 Reproducible and resumable: the batch of step k and every random draw inside it
 depend only on (seed, k, rank), so ``--resume`` after a kill continues exactly
@@ -76,6 +80,8 @@ class TrainConfig:
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
+    grounding_weight: float = 0.0      # weight of the auxiliary target-place loss on the image tokens
+                                       # (0 = off); the policies did not learn which object is named
     seed: int = 0
     log_every: int = 10
     save_every: int = 200
@@ -93,6 +99,8 @@ class TrainConfig:
 # ------------------------------------------------------------------------- data
 def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
+        if cfg.grounding_weight > 0:
+            raise SystemExit("train: --grounding-weight needs episode bags (the synthetic toy data has no scenes)")
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
                                        gamma=cfg.gamma, image_size=model_cfg.image_size)
@@ -105,7 +113,7 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     h, w = model_cfg.image_size
     return EpisodeDataset(cfg.data, history=model_cfg.history, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
-                          cache_episodes=cfg.cache_episodes)
+                          cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0)
 
 
 @torch.no_grad()
@@ -188,12 +196,18 @@ class TrainingObjective(nn.Module):
             target.requires_grad_(False)
             target.frozen_cache = model.frozen_cache  # same frozen weights: share the cache
             self.__dict__["target"] = target
+        self.grounding_head = None
+        if cfg.grounding_weight > 0:
+            from .data.grounding_labels import PLACES
+            c = model.config
+            self.grounding_head = nn.Linear(c.tokens_per_image * c.d_model, len(PLACES))
 
-    def forward(self, images, text, actions, reward, done, mc_return):
+    def forward(self, images, text, actions, reward, done, mc_return, target_place=None):
         H = self.model.config.history
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
         logits, aux = self.model(tokens, actions)
+        grounding = self._grounding_loss(tokens, target_place)
         if self.target is None:
             loss, metrics = imitation_loss(logits, actions)
         else:
@@ -207,7 +221,27 @@ class TrainingObjective(nn.Module):
                                          self.cfg.gamma, self.cfg.mc_lower_bound, valid)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid)
         metrics["aux_loss"] = aux.detach()
-        return loss + self.cfg.aux_weight * aux, metrics
+        loss = loss + self.cfg.aux_weight * aux
+        if grounding is not None:
+            metrics["grounding_loss"], metrics["grounding_accuracy"] = grounding[0].detach(), grounding[1]
+            loss = loss + self.cfg.grounding_weight * grounding[0]
+        return loss, metrics
+
+    def _grounding_loss(self, tokens, target_place):
+        """Cross-entropy of the target's place from each state frame's tokens, and its accuracy."""
+        if self.grounding_head is None:
+            return None
+        if target_place is None:
+            raise ValueError("grounding_weight > 0 needs target_place labels in the batch (episode bags)")
+        logits = self.grounding_head(tokens.flatten(2).float())          # [B, H, places]
+        labels = target_place.reshape(-1)
+        known = labels >= 0
+        if not bool(known.any()):  # e.g. a batch of stop episodes only
+            zero = logits.sum() * 0.0
+            return zero, zero.detach()
+        flat = logits.reshape(-1, logits.shape[-1])[known]
+        ce = nn.functional.cross_entropy(flat, labels[known])
+        return ce, (flat.argmax(-1) == labels[known]).float().mean()
 
     @torch.no_grad()
     def update_target(self) -> None:
@@ -228,9 +262,9 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (cfg.min_lr_fraction + (1 - cfg.min_lr_fraction) * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
 
 
-def make_optimizer(model: GermModel, cfg: TrainConfig) -> torch.optim.Optimizer:
+def make_optimizer(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     decay, no_decay = [], []
-    for name, p in model.named_parameters():
+    for name, p in module.named_parameters():
         if p.requires_grad:
             (decay if p.ndim >= 2 and "embed" not in name else no_decay).append(p)
     return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
@@ -248,6 +282,9 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
     save_pretrained(objective.model, tmp / "model", extra={"step": step, "train": dataclasses.asdict(cfg)})
     if objective.target is not None:
         save_file({k: v.contiguous() for k, v in objective.target.state_dict().items()}, str(tmp / "target.safetensors"))
+    if objective.grounding_head is not None:
+        save_file({k: v.contiguous() for k, v in objective.grounding_head.state_dict().items()},
+                  str(tmp / "grounding_head.safetensors"))
     st = opt.state_dict()
     tensors = {f"{i}.{k}": v.contiguous() for i, s in st["state"].items() for k, v in s.items()}
     save_file(tensors, str(tmp / "optimizer.safetensors"))
@@ -266,7 +303,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "model", "preset", "model_overrides", "batch_size",
                 "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
-                "target_tau", "mc_lower_bound", "aux_weight", "seed", "init")
+                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "seed", "init")
 
 
 def _jsonable(v):
@@ -290,6 +327,8 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
     objective.model.load_state_dict(saved.state_dict())
     if objective.target is not None:
         objective.target.load_state_dict(load_file(str(ckpt / "target.safetensors")))
+    if objective.grounding_head is not None:
+        objective.grounding_head.load_state_dict(load_file(str(ckpt / "grounding_head.safetensors")))
     flat = load_file(str(ckpt / "optimizer.safetensors"))
     state: dict[int, dict] = {}
     for key, v in flat.items():
@@ -357,7 +396,7 @@ class MetricsLog:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         keys = [k for k in ("loss", "td_loss", "conservative_loss", "ce_loss", "aux_loss", "q_data_mean",
-                            "bin_accuracy") if k in self.rows[-1]]
+                            "bin_accuracy", "grounding_loss", "grounding_accuracy") if k in self.rows[-1]]
         fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
         steps = [int(r["step"]) for r in self.rows]
         for ax, k in zip(axes[0], keys):
@@ -394,7 +433,7 @@ def train(cfg: TrainConfig) -> Path:
     objective = TrainingObjective(model, cfg)
     if objective.target is not None:
         objective.target.to(device)
-    opt = make_optimizer(model, cfg)
+    opt = make_optimizer(objective, cfg)
     start = load_checkpoint(run, objective, opt) if has_run else 0
     if cfg.init and not has_run:
         init_weights(cfg.init, objective)
@@ -434,11 +473,12 @@ def train(cfg: TrainConfig) -> Path:
         text = text_encoder.encode(batch["instruction"]).to(device)
         args = [batch[k].to(device) for k in ("images", "actions", "reward", "done", "mc_return")]
         images, actions, reward, done, mc = args
+        places = batch["target_place"].to(device) if "target_place" in batch else None
         with amp:
-            loss, metrics = net(images, text, actions, reward, done, mc)
+            loss, metrics = net(images, text, actions, reward, done, mc, places)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.trainable_parameters(), cfg.grad_clip)
+        grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
         opt.step()
         objective.update_target()
         n_last += cfg.batch_size
@@ -487,7 +527,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     for name in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers",
                  "keep_checkpoints"):
         p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-    for name in ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grad_clip"):
+    for name in ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight", "grad_clip"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--text-cache", default=None)
@@ -522,7 +562,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
         **{k: getattr(a, k) for k in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every",
                                       "workers", "keep_checkpoints", "lr", "weight_decay", "gamma", "alpha",
-                                      "target_tau", "aux_weight", "grad_clip")})
+                                      "target_tau", "aux_weight", "grounding_weight", "grad_clip")})
     return cfg
 
 

@@ -17,9 +17,10 @@ JOINTS = [f"{leg}_{j}_joint" for leg in ("FL", "FR", "RL", "RR") for j in ("hip"
 
 
 def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), final=eb.SUCCESS, seed=0, t0=SEC,
-                   expert: bool = False):
+                   expert: bool = False, spin: float = 0.0):
     """Yield (topic, stamp_ns, rosbags message) for one episode; ``expert``: with a DAgger label
-    (/expert_command: the command with vy = 0.2) beside every command."""
+    (/expert_command: the command with vy = 0.2) beside every command.  The base walks along x
+    at 0.5 m/s, or with ``spin`` (rad per 50 Hz tick) turns on the spot at the origin."""
     rng = np.random.default_rng(seed)
     yield eb.STATUS_TOPIC, t0, eb.status_msg(t0, meta, eb.RUNNING, 0.0)
     yield "/instruction", t0, eb.string_msg(meta.instruction)
@@ -38,7 +39,12 @@ def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), fina
             if expert:
                 yield eb.EXPERT_TOPIC, t, eb.command_msg(t, np.r_[cmd[:1], 0.2, cmd[2:]])
         q = rng.normal(size=12)
-        yield "/odom", t, eb.odom_msg(t, [0.01 * k, 0, 0.3], [1, 0, 0, 0], [0.5, 0, 0], [0, 0, 0.1])
+        if spin:
+            yaw = spin * k
+            yield "/odom", t, eb.odom_msg(t, [0, 0, 0.3], [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)], [0, 0, 0],
+                                          [0, 0, spin * 50])
+        else:
+            yield "/odom", t, eb.odom_msg(t, [0.01 * k, 0, 0.3], [1, 0, 0, 0], [0.5, 0, 0], [0, 0, 0.1])
         yield "/joint_states", t, eb.joint_state_msg(t, JOINTS, q, q * 0.1, q * 0.01)
         yield "/joint_targets", t, eb.joint_targets_msg(t, JOINTS, q)
         if k and k % 50 == 0:  # 1 Hz status
@@ -48,11 +54,12 @@ def episode_stream(meta: eb.EpisodeMeta, seconds: float = 2.0, hw=(32, 32), fina
 
 
 def write_episode(root, episode_id="ep", source="demo", family="go_to", final=eb.SUCCESS, seconds=2.0,
-                  hw=(32, 32), seed=0, instruction="Go to the red cube slowly with a trotting gait.", expert=False):
+                  hw=(32, 32), seed=0, instruction="Go to the red cube slowly with a trotting gait.", expert=False,
+                  spin=0.0):
     """Write one synthetic episode bag with EpisodeBagWriter (the collector's path); returns its path."""
     meta = eb.EpisodeMeta(episode_id, family=family, instruction=instruction, seed=seed, source=source)
     with eb.EpisodeBagWriter(root, meta) as w:
-        for topic, stamp, msg in episode_stream(meta, seconds, hw, final, seed, expert=expert):
+        for topic, stamp, msg in episode_stream(meta, seconds, hw, final, seed, expert=expert, spin=spin):
             w.write(topic, stamp, msg)
         return w.close(outcome=eb.OUTCOME_OF_STATE[final], reward=1.0 if final == eb.SUCCESS else 0.0,
                        detail="synthetic")

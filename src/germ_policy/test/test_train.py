@@ -158,3 +158,59 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     other = subprocess.run(trainer_cmd(tmp_path / "other", text_cache, "--steps", "1", "--init", str(base),
                                        "--model", "rt1"), env=env, capture_output=True, text=True, timeout=300)
     assert other.returncode != 0 and "its model config differs" in other.stderr
+
+
+def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):
+    """--grounding-weight: the target-place head learns from bag labels, is saved, and a resumed
+    run restores it; without bags (synthetic data) it is a clear error."""
+    from episode_fixtures import write_episode
+    from quard_sim.tasks.scenes import episode_scene
+    scene = episode_scene("go_to", 11)
+    TextEncoder(text_cache).encode([scene.instruction])
+    bags = tmp_path / "bags"
+    write_episode(bags, "turning", family="go_to", seed=11, instruction=scene.instruction, seconds=6.0,
+                  spin=2 * 3.14159 / 300)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = tmp_path / "run"
+
+    def cmd(steps, *extra):
+        c = trainer_cmd(run, text_cache, "--steps", str(steps), "--save-every", "1", "--grounding-weight", "1.0",
+                        "--model", "rt1", "--demo-ratio", "-1", *extra)
+        i = c.index("--synthetic-episodes")
+        return c[:i] + ["--data", str(bags)] + c[i + 2:]
+
+    subprocess.run(cmd(2), check=True, env=env, capture_output=True, timeout=300)
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert "grounding_loss" in rows[0] and "grounding_accuracy" in rows[0]
+    ckpt = run / json.loads((run / "latest.json").read_text())["checkpoint"]
+    head = load_file(str(ckpt / "grounding_head.safetensors"))
+    assert head["weight"].shape == (4, SMALL["tokens_per_image"] * SMALL["d_model"])
+    assert "grounding_head.weight" not in final_weights(run)   # not part of the policy
+    out = subprocess.run(cmd(3, "--resume"), check=True, env=env, capture_output=True, text=True, timeout=300)
+    assert f"resuming {run} at step 2" in out.stdout
+    changed = subprocess.run(cmd(4, "--resume", "--grounding-weight", "0.5"), env=env, capture_output=True,
+                             text=True, timeout=300)
+    assert changed.returncode != 0 and "grounding_weight was 1.0" in changed.stderr
+    synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, "--grounding-weight", "1"), env=env,
+                               capture_output=True, text=True, timeout=300)
+    assert synthetic.returncode != 0 and "needs episode bags" in synthetic.stderr
+
+
+def test_grounding_loss_reaches_the_encoder():
+    """The auxiliary loss alone sends gradient into FiLM / TokenLearner, ignoring unlabelled frames."""
+    torch.manual_seed(0)
+    cfg = small_config("rt1")
+    model = GermModel(cfg).train()
+    objective = TrainingObjective(model, TrainConfig(grounding_weight=1.0, aux_weight=0.0))
+    images = torch.randint(0, 256, (2, cfg.history + 1, 64, 64, 3), dtype=torch.uint8)
+    tokens = model.frame_tokens(images[:, :cfg.history], torch.randn(2, cfg.text_dim))
+    labels = torch.full((2, cfg.history), -1)
+    labels[0, -1] = 2
+    ce, acc = objective._grounding_loss(tokens, labels)
+    ce.backward()
+    assert objective.grounding_head.weight.grad.abs().sum() > 0
+    assert model.token_learner.parameters().__next__().grad is not None
+    logits = objective.grounding_head(tokens[0, -1].flatten().detach())
+    assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
+    none, _ = objective._grounding_loss(tokens.detach(), torch.full((2, cfg.history), -1))
+    assert none.item() == 0.0

@@ -19,6 +19,8 @@ skipped; they never stop a training run.
     mc_return   float32: gamma^(T-1-t) * episode reward
     is_demo     bool: source == "demo"
     episode     str, step int
+    target_place int64 [history] (with ``target_places=True``): the named target's place in
+                each state frame, or -1 (data/grounding_labels.py)
 
 A bag with expert labels (/expert_command, from ``collect --driver dagger``)
 trains on those labels instead of the executed commands, and counts as a
@@ -46,6 +48,7 @@ from torch.utils.data import Dataset, WeightedRandomSampler
 from tqdm import tqdm
 
 from germ_policy import action_tokenizer
+from germ_policy.data import grounding_labels
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
 
@@ -67,6 +70,7 @@ class DataConfig:
     families: tuple[str, ...] | None = None  # keep only these task families
     sources: tuple[str, ...] | None = None   # keep only these sources (demo / auto / eval)
     expert_labels: bool = True       # bags with /expert_command: learn those labels, as demos
+    target_places: bool = False      # add the grounding labels (reads /odom, regenerates the scene)
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -209,6 +213,7 @@ class _Decoded:
     actions: np.ndarray       # [T, 12] int64 bins
     mc_return: np.ndarray     # [T] float32
     reward: float
+    places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
 
 
 class EpisodeDataset(Dataset):
@@ -268,10 +273,16 @@ class EpisodeDataset(Dataset):
             return self._cache[ep]
         entry = self.episodes[ep]
         with EpisodeBagReader(entry.path) as r:
-            steps = r.read_steps()
+            steps = r.read_steps(odom=self.cfg.target_places)
         if len(steps.commands) != entry.steps:
             raise BagError(f"{entry.name}: has {len(steps.commands)} steps, the index says {entry.steps}")
-        frames = steps.frames[steps.frame_index_per_step()]
+        per_step = steps.frame_index_per_step()
+        frames = steps.frames[per_step]
+        places = None
+        if self.cfg.target_places:
+            m = entry.episode
+            places = grounding_labels.target_places(m.family, m.seed, m.instruction, steps.frame_t[per_step],
+                                                    steps.odom_t, steps.odom_pose)
         if self.cfg.image_size is not None and frames.shape[1:3] != (self.cfg.image_size,) * 2:
             import cv2  # only needed when resizing
             s = self.cfg.image_size
@@ -282,7 +293,7 @@ class EpisodeDataset(Dataset):
                 raise BagError(f"{entry.name}: the index says it has expert labels, the bag has none")
             commands, reward = steps.expert_commands, 1.0
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
-                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward)
+                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward, places=places)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -307,7 +318,7 @@ class EpisodeDataset(Dataset):
         T = len(dec.actions)
         window = step_frame_windows(T, self.cfg.history)[t]
         last = t == T - 1
-        return {
+        sample = {
             "images": torch.from_numpy(np.ascontiguousarray(dec.step_frames[window])),
             "instruction": entry.meta.get("instruction", ""),
             "actions": torch.from_numpy(dec.actions[t].copy()),
@@ -318,6 +329,9 @@ class EpisodeDataset(Dataset):
             "episode": entry.meta.get("episode_id", entry.name),
             "step": t,
         }
+        if dec.places is not None:
+            sample["target_place"] = torch.from_numpy(dec.places[window[:-1]].copy())
+        return sample
 
 
 def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:

@@ -62,6 +62,7 @@ TOPICS: dict[str, str] = {
 OPTIONAL_TOPICS = frozenset({"/joint_targets", "/expert_command"})
 REQUIRED_TOPICS = tuple(t for t in TOPICS if t not in OPTIONAL_TOPICS)
 IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC = "/camera/image_raw", "/high_level_command", "/episode/status"
+ODOM_TOPIC = "/odom"
 EXPERT_TOPIC = "/expert_command"
 
 # quard_msgs/msg/EpisodeStatus state constants.
@@ -434,10 +435,13 @@ class EpisodeBagReader:
         except Exception as exc:  # decompression / CDR errors deep inside rosbags
             raise BagError(f"{self.path.name}: corrupt data: {exc}") from exc
 
-    def read_steps(self) -> "EpisodeSteps":
-        """Decode what training needs: frames, commands (one per policy tick), final status."""
+    def read_steps(self, odom: bool = False) -> "EpisodeSteps":
+        """Decode what training needs: frames, commands (one per policy tick), final status;
+        with ``odom`` also the base poses (for the grounding labels)."""
         frames, frame_t, cmds, cmd_t, expert, final = [], [], [], [], [], None
-        for topic, t, msg in self.messages((IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC, EXPERT_TOPIC)):
+        pose_t, pose = [], []
+        topics = (IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC, EXPERT_TOPIC) + ((ODOM_TOPIC,) if odom else ())
+        for topic, t, msg in self.messages(topics):
             if topic == IMAGE_TOPIC:
                 if msg.encoding != "rgb8":
                     raise BagError(f"{self.path.name}: image encoding {msg.encoding!r}, expected rgb8")
@@ -448,6 +452,10 @@ class EpisodeBagReader:
                 cmd_t.append(t)
             elif topic == EXPERT_TOPIC:
                 expert.append(command_vector(msg))
+            elif topic == ODOM_TOPIC:
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                pose.append((p.x, p.y, q.x, q.y, q.z, q.w))
+                pose_t.append(t)
             elif msg.state in OUTCOME_OF_STATE:
                 final = msg
         if not frames or not cmds:
@@ -460,7 +468,9 @@ class EpisodeBagReader:
             frames=np.stack(frames), frame_t=np.asarray(frame_t, dtype=np.int64),
             commands=np.stack(cmds).astype(np.float32), command_t=np.asarray(cmd_t, dtype=np.int64),
             reward=float(final.reward), outcome=OUTCOME_OF_STATE[final.state],
-            expert_commands=np.stack(expert).astype(np.float32) if expert else None)
+            expert_commands=np.stack(expert).astype(np.float32) if expert else None,
+            odom_t=np.asarray(pose_t, dtype=np.int64) if odom else None,
+            odom_pose=np.asarray(pose, dtype=np.float64).reshape(-1, 6) if odom else None)
 
     def close(self) -> None:
         self._reader.close()
@@ -482,6 +492,8 @@ class EpisodeSteps:
     reward: float
     outcome: str
     expert_commands: np.ndarray | None = None  # [T, 12] DAgger labels of the same ticks, if recorded
+    odom_t: np.ndarray | None = None           # [P] ns, with read_steps(odom=True)
+    odom_pose: np.ndarray | None = None        # [P, 6] x, y and the orientation quaternion x, y, z, w
 
     def frame_index_per_step(self) -> np.ndarray:
         """For each command, the latest frame at or before it (the first frame if none yet)."""

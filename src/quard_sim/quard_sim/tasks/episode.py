@@ -25,8 +25,8 @@ import numpy as np
 
 from low_level_ctrl import command_space as cs
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.instructions import parse, with_words
-from quard_sim.tasks.scenes import Scene, SceneConfig, make_scene
+from quard_sim.tasks.instructions import parse
+from quard_sim.tasks.scenes import Scene, SceneConfig, episode_scene, make_scene
 from quard_sim.tasks.success import Outcome, Status, SuccessConfig, TaskCheck, TaskState
 
 _ids = itertools.count()
@@ -100,10 +100,7 @@ class Episode:
             family = family or self.family
             if not family:
                 raise ValueError(f"no task family given and none running; one of {', '.join(V.FAMILIES)}")
-            scene = make_scene(family, seed, split=split, target=target or None, cfg=self.cfg.scene)
-            if gait and gait != scene.spec.gait:
-                scene = make_scene(family, seed, split=split, spec=with_words(scene.spec, gait=gait),
-                                   cfg=self.cfg.scene)
+            scene = episode_scene(family, seed, split=split, target=target or None, gait=gait, cfg=self.cfg.scene)
         if self.world is not None:
             self.world.close()
         self.world = self.world_factory(add_objects=scene.add_to_spec, image_size=self.cfg.image_size,

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.instructions import TaskSpec, render
+from quard_sim.tasks.instructions import TaskSpec, render, with_words
 
 
 @dataclass
@@ -370,6 +370,17 @@ def make_scene(family: str, seed: int, split: str = "seen", target: str | None =
     text = instruction if instruction is not None else render(spec, split, rng=rng)
     return Scene(family=family, seed=seed, split=split, spec=spec, instruction=text,
                  robot_start=(float(start[0]), float(start[1]), float(start[2])), objects=objs, cfg=cfg)
+
+
+def episode_scene(family: str, seed: int, split: str = "seen", target: str | None = None, gait: str = "",
+                  cfg: SceneConfig | None = None) -> Scene:
+    """The scene of an episode started as ``Episode.reset(family, seed, target, split, gait)``
+    (and ``germ collect``): drawn from the seed, then redrawn with ``gait`` in place of the
+    drawn gait word.  Training regenerates a bag's scene with it (data/grounding_labels.py)."""
+    scene = make_scene(family, seed, split=split, target=target, cfg=cfg)
+    if gait and gait != scene.spec.gait:
+        scene = make_scene(family, seed, split=split, spec=with_words(scene.spec, gait=gait), cfg=cfg)
+    return scene
 
 
 def scene_from_instruction(text: str, seed: int, cfg: SceneConfig | None = None) -> Scene:

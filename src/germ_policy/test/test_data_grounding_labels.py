@@ -1,0 +1,68 @@
+"""Grounding labels: the named target's place per step frame, from the regenerated scene and /odom."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from germ_policy.collect import CollectConfig, collect
+from germ_policy.data import episode_bag as eb
+from germ_policy.data.dataset import EpisodeDataset
+from germ_policy.data.grounding_labels import UNKNOWN, place_classes, target_xy
+from quard_sim.tasks.scenes import episode_scene, make_scene
+
+from episode_fixtures import write_episode
+
+SPIN = 2 * math.pi / 300   # rad per 50 Hz tick: a full turn in 6 s, 12 deg between 5 Hz steps
+
+
+def test_place_classes_split_the_camera_view():
+    deg = np.radians([0.0, 9.9, -9.9, 10.5, 37.0, -10.5, -37.0, 38.0, -38.0, 180.0, -179.0])
+    assert place_classes(deg).tolist() == [2, 2, 2, 1, 1, 3, 3, 0, 0, 0, 0]
+
+
+def test_labels_follow_the_robot_turning_in_its_regenerated_scene(tmp_path):
+    scene = episode_scene("go_to", 11)
+    write_episode(tmp_path, "turning", family="go_to", seed=11, instruction=scene.instruction,
+                  seconds=6.0, spin=SPIN)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True, history=3)
+    tx, ty = scene.target.xy
+    seen = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        steps = np.clip(np.arange(s["step"] - 2, s["step"] + 1), 0, None)   # the 3 state frames' steps
+        yaw = SPIN * 10 * steps              # step k's frame is camera frame 2k, at tick 10k
+        rel = np.degrees(np.arctan2(ty, tx) - yaw)
+        rel = (rel + 180.0) % 360.0 - 180.0
+        want = np.where(np.abs(rel) > 37.5, 0, np.where(rel > 10, 1, np.where(rel >= -10, 2, 3)))
+        assert s["target_place"].tolist() == want.tolist(), (s["step"], rel)
+        seen.update(want.tolist())
+    assert seen == {0, 1, 2, 3}   # a full turn passes the target through the whole view
+
+
+def test_episodes_without_a_fixed_target_place_get_no_labels(tmp_path):
+    scene = episode_scene("go_to", 11)
+    write_episode(tmp_path, "other_seed", family="go_to", seed=12, instruction=scene.instruction)  # no such scene
+    write_episode(tmp_path, "ball", family="stop", seed=3, instruction=episode_scene("stop", 3).instruction)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True)
+    assert len(ds) == 20
+    assert all(ds[i]["target_place"].eq(UNKNOWN).all() for i in range(len(ds)))
+    assert "target_place" not in EpisodeDataset(tmp_path, progress=False)[0]   # off by default
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_collected_bags_regenerate_the_scene_the_collector_ran(tmp_path, seed):
+    """A gait given to the collector redraws the scene; the labels must follow that redraw."""
+    cfg = CollectConfig(families=("distinguish",), episodes=1, seed=seed, driver="expert", out=tmp_path,
+                        image_size=48, max_seconds=1.0, workers=1, gaits=("trotting",))
+    (res,) = collect(cfg, progress=False)
+    with eb.EpisodeBagReader(tmp_path / res["episode_id"]) as r:
+        meta = r.meta
+    live = episode_scene("distinguish", seed, gait="trotting")
+    assert make_scene("distinguish", seed).target.xy != pytest.approx(live.target.xy)   # drawn: bounding
+    assert target_xy(meta.family, meta.seed, meta.instruction) == pytest.approx(live.target.xy)
+    x0, y0, yaw0 = live.robot_start
+    b = math.atan2(live.target.xy[1] - y0, live.target.xy[0] - x0) - yaw0
+    first = EpisodeDataset(tmp_path, progress=False, target_places=True)[0]["target_place"]
+    assert first.tolist() == [int(place_classes(math.atan2(math.sin(b), math.cos(b))))] * 6
