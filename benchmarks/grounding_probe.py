@@ -6,7 +6,8 @@ Renders single head-camera frames of seen go_to / distinguish / go_avoid scenes,
 scene from 6 random headings (a quarter with the named target out of view), and trains
 the tiny preset's trainable part (last MBConv block + FiLM on the instruction +
 TokenLearner, on the frozen ImageNet prefix) with one linear layer to name the target's
-place: out of view / left / centre (|bearing| <= 10 deg) / right.  Test frames come
+place: out of view / left / centre (|bearing| <= 10 deg) / right (data/grounding_labels.py,
+the labels of ``germ train --grounding-weight``).  Test frames come
 from other scenes.  This is the grounding a policy needs to end its search turn; the
 closed-loop policies spin past targets that are in view (docs/results.md), and this
 says whether the features could have told them.  ``--size 256`` upsamples the frames
@@ -26,11 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from quard_sim.robot_model import ModelConfig
-
-CLASSES = ("out of view", "left", "centre", "right")
-HALF_VIEW = math.degrees(ModelConfig().head_cam_half_view)   # deg, 37.5
-CENTRE = 10.0                                                 # deg, half width of the "centre" band
+from germ_policy.data.grounding_labels import HALF_VIEW_RAD, PLACES as CLASSES, place_classes
 
 
 def render_frames(n_scenes: int, seed0: int, rng: random.Random):
@@ -48,12 +45,11 @@ def render_frames(n_scenes: int, seed0: int, rng: random.Random):
             if rng.random() < 0.25:
                 b = rng.choice((-1, 1)) * rng.uniform(math.radians(45), math.pi)
             else:
-                b = rng.uniform(-math.radians(HALF_VIEW - 0.5), math.radians(HALF_VIEW - 0.5))
+                b = rng.uniform(-HALF_VIEW_RAD + 0.01, HALF_VIEW_RAD - 0.01)
             yaw = st.yaw + bearing(st, scene.target.xy) - b   # turn the robot so the target is at b
             w.data.qpos[3:7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
             mujoco.mj_forward(w.model, w.data)
-            d = math.degrees(b)
-            labels.append(0 if abs(d) > HALF_VIEW else (1 if d > CENTRE else (2 if d >= -CENTRE else 3)))
+            labels.append(int(place_classes(b)))
             frames.append(w.render("head"))
             texts.append(scene.instruction)
     ep.close()
