@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import signal
 import subprocess
@@ -169,7 +170,7 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
     TextEncoder(text_cache).encode([scene.instruction])
     bags = tmp_path / "bags"
     write_episode(bags, "turning", family="go_to", seed=11, instruction=scene.instruction, seconds=6.0,
-                  spin=2 * 3.14159 / 300)
+                  spin=2 * math.pi / 300)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     run = tmp_path / "run"
 
@@ -209,7 +210,7 @@ def test_grounding_loss_reaches_the_encoder():
     ce, acc = objective._grounding_loss(tokens, labels)
     ce.backward()
     assert objective.grounding_head.weight.grad.abs().sum() > 0
-    assert model.token_learner.parameters().__next__().grad is not None
+    assert next(model.token_learner.parameters()).grad is not None
     logits = objective.grounding_head(tokens[0, -1].flatten().detach())
     assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
     none, _ = objective._grounding_loss(tokens.detach(), torch.full((2, cfg.history), -1))
