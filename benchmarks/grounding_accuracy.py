@@ -51,11 +51,10 @@ def main() -> None:
     t0 = time.monotonic()
     with torch.no_grad():
         for ep, entry in enumerate(tqdm(ds.episodes, desc="episodes", unit="episode")):
-            dec = ds._decode(ep)
-            labels = torch.from_numpy(dec.places)
+            labels = torch.from_numpy(ds.episode_places(ep))
             if not bool((labels != UNKNOWN).any()):
                 continue
-            frames = torch.from_numpy(dec.step_frames)[:, None]            # [T, 1, H, W, 3]
+            frames = torch.from_numpy(ds.episode_frames(ep))[:, None]       # [T, 1, H, W, 3]
             emb = text.encode([entry.meta["instruction"]]).expand(len(frames), -1)
             tokens = model.frame_tokens(frames, emb)[:, 0]                 # [T, S, d]
             pred = head(tokens.flatten(1)).argmax(-1)

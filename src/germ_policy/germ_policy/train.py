@@ -280,11 +280,9 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_pretrained(objective.model, tmp / "model", extra={"step": step, "train": dataclasses.asdict(cfg)})
-    if objective.target is not None:
-        save_file({k: v.contiguous() for k, v in objective.target.state_dict().items()}, str(tmp / "target.safetensors"))
-    if objective.grounding_head is not None:
-        save_file({k: v.contiguous() for k, v in objective.grounding_head.state_dict().items()},
-                  str(tmp / "grounding_head.safetensors"))
+    for part, file in ((objective.target, "target.safetensors"), (objective.grounding_head, "grounding_head.safetensors")):
+        if part is not None:
+            save_file({k: v.contiguous() for k, v in part.state_dict().items()}, str(tmp / file))
     st = opt.state_dict()
     tensors = {f"{i}.{k}": v.contiguous() for i, s in st["state"].items() for k, v in s.items()}
     save_file(tensors, str(tmp / "optimizer.safetensors"))
@@ -325,10 +323,9 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
             f"{k} was {saved_train[k]!r}, now {getattr(objective.cfg, k)!r}" for k in changed)
             + "; a resumed run must see the same data and hyper-parameters (only --steps may grow)")
     objective.model.load_state_dict(saved.state_dict())
-    if objective.target is not None:
-        objective.target.load_state_dict(load_file(str(ckpt / "target.safetensors")))
-    if objective.grounding_head is not None:
-        objective.grounding_head.load_state_dict(load_file(str(ckpt / "grounding_head.safetensors")))
+    for part, file in ((objective.target, "target.safetensors"), (objective.grounding_head, "grounding_head.safetensors")):
+        if part is not None:
+            part.load_state_dict(load_file(str(ckpt / file)))
     flat = load_file(str(ckpt / "optimizer.safetensors"))
     state: dict[int, dict] = {}
     for key, v in flat.items():

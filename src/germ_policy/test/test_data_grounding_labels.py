@@ -39,6 +39,8 @@ def test_labels_follow_the_robot_turning_in_its_regenerated_scene(tmp_path):
         assert s["target_place"].tolist() == want.tolist(), (s["step"], rel)
         seen.update(want.tolist())
     assert seen == {0, 1, 2, 3}   # a full turn passes the target through the whole view
+    per_step = np.degrees(np.arctan2(ty, tx) - SPIN * 10 * np.arange(30))
+    assert ds.episode_places(0).tolist() == place_classes(np.radians((per_step + 180) % 360 - 180)).tolist()
 
 
 def test_episodes_without_a_fixed_target_place_get_no_labels(tmp_path):
@@ -49,6 +51,8 @@ def test_episodes_without_a_fixed_target_place_get_no_labels(tmp_path):
     assert len(ds) == 20
     assert all(ds[i]["target_place"].eq(UNKNOWN).all() for i in range(len(ds)))
     assert "target_place" not in EpisodeDataset(tmp_path, progress=False)[0]   # off by default
+    with pytest.raises(ValueError, match="target_places=True"):
+        EpisodeDataset(tmp_path, progress=False).episode_places(0)
 
 
 @pytest.mark.parametrize("seed", [3, 4])

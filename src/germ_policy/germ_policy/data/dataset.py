@@ -267,6 +267,12 @@ class EpisodeDataset(Dataset):
         """All step frames [T, H, W, 3] uint8 of episode ``ep`` (decoded once, then cached)."""
         return self._decode(ep).step_frames
 
+    def episode_places(self, ep: int) -> np.ndarray:
+        """Grounding labels [T] int64 of episode ``ep``'s step frames (needs ``target_places=True``)."""
+        if not self.cfg.target_places:
+            raise ValueError("episode_places needs EpisodeDataset(..., target_places=True)")
+        return self._decode(ep).places
+
     def _decode(self, ep: int) -> _Decoded:
         if ep in self._cache:
             self._cache.move_to_end(ep)

@@ -235,10 +235,6 @@ class GermModel(nn.Module):
         out[..., list(self.config.action_order)] = bins
         return out
 
-    # ---- parameters ----
-    def trainable_parameters(self):
-        return [p for p in self.parameters() if p.requires_grad]
-
 
 # ---------------------------------------------------------------- checkpoints
 def save_pretrained(model: GermModel, directory: str | Path, extra: dict | None = None) -> Path:
