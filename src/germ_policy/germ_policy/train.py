@@ -337,15 +337,29 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
 
 
 def init_weights(path: str, objective: TrainingObjective) -> None:
-    """Fine-tuning: model and target network start as the checkpoint's model."""
+    """Fine-tuning: model and target network start as the checkpoint's model.
+
+    The configs must match, except that the new one may freeze fewer encoder blocks: the
+    blocks it unfreezes keep their (pretrained, checkpointed) weights and get a FiLM that
+    starts as the identity, so the fine-tune starts from exactly the checkpoint's policy."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
-    if ours != theirs:
-        diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
-        raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}")
-    objective.model.load_state_dict(saved.state_dict())
+    diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
+    if diff and not (diff == ["frozen_blocks"] and ours["frozen_blocks"] < theirs["frozen_blocks"]):
+        raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
+                         " (only frozen_blocks may differ, and only downwards)")
+    state = saved.state_dict()
+    if diff:  # films.j of the checkpoint follows block theirs_fb + j: renumber from ours_fb
+        shift = theirs["frozen_blocks"] - ours["frozen_blocks"]
+        prefix = "encoder.films."
+        state = {(f"{prefix}{int(k[len(prefix):].split('.', 1)[0]) + shift}.{k[len(prefix):].split('.', 1)[1]}"
+                  if k.startswith(prefix) else k): v for k, v in state.items()}
+        own = objective.model.state_dict()
+        state = {**{k: v for k, v in own.items() if k.startswith(prefix)}, **state}  # new FiLMs: identity
+        print(f"train: {shift} more encoder blocks trainable than in {path}, their FiLM starting as identity")
+    objective.model.load_state_dict(state)
     if objective.target is not None:
-        objective.target.load_state_dict(saved.state_dict())
+        objective.target.load_state_dict(state)
     print(f"train: weights from {path}")
 
 

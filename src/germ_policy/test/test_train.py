@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from _germ_testing import SMALL, ddp_worker, small_config
+from _germ_testing import SMALL, ddp_worker, random_batch, small_config
 from germ_policy.modules.text_encoder import TextEncoder
 from germ_policy.policies.germ.modeling_germ import GermModel
 from germ_policy.synthetic_dataset import SyntheticEpisodeDataset, collate
@@ -159,6 +159,34 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     other = subprocess.run(trainer_cmd(tmp_path / "other", text_cache, "--steps", "1", "--init", str(base),
                                        "--model", "rt1"), env=env, capture_output=True, text=True, timeout=300)
     assert other.returncode != 0 and "its model config differs" in other.stderr
+
+
+def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_path):
+    """--init CKPT --set frozen_blocks=N (fewer than CKPT's): the checkpoint's FiLMs move to their
+    blocks, the newly trainable blocks get identity FiLMs, and the encoder computes what it did."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    no_cache = dict(cache_frozen_features=False)  # the cache rounds to fp16 at a block that moves
+    src = GermModel(small_config("rt1", frozen_blocks=15, **no_cache)).eval()
+    with torch.no_grad():  # a trained-looking FiLM on the one trainable block
+        for p in src.encoder.films.parameters():
+            p.normal_(0, 0.1)
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("rt1", frozen_blocks=13, **no_cache))
+    objective = TrainingObjective(dst, TrainConfig())
+    init_weights(str(tmp_path / "ckpt"), objective)
+    assert len(dst.encoder.films) == 3 and all(
+        torch.equal(a, b) for a, b in zip(dst.encoder.films[2].parameters(), src.encoder.films[0].parameters()))
+    assert all(p.abs().sum() == 0 for f in dst.encoder.films[:2] for p in f.parameters())
+    assert sum(p.numel() for p in dst.parameters() if p.requires_grad) > sum(
+        p.numel() for p in src.parameters() if p.requires_grad)
+    images, text, _ = random_batch(dst.config, frames=2)
+    with torch.no_grad():
+        torch.testing.assert_close(dst.eval().frame_tokens(images, text), src.frame_tokens(images, text))
+    with pytest.raises(SystemExit, match="only frozen_blocks may differ"):  # re-freezing is refused
+        init_weights(str(tmp_path / "ckpt"), TrainingObjective(GermModel(small_config("rt1", frozen_blocks=16, **no_cache)),
+                                                                TrainConfig()))
 
 
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):
