@@ -352,10 +352,13 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     if diff:  # films.j of the checkpoint follows block theirs_fb + j: renumber from ours_fb
         shift = theirs["frozen_blocks"] - ours["frozen_blocks"]
         prefix = "encoder.films."
-        state = {(f"{prefix}{int(k[len(prefix):].split('.', 1)[0]) + shift}.{k[len(prefix):].split('.', 1)[1]}"
-                  if k.startswith(prefix) else k): v for k, v in state.items()}
-        own = objective.model.state_dict()
-        state = {**{k: v for k, v in own.items() if k.startswith(prefix)}, **state}  # new FiLMs: identity
+        renamed = {k: v for k, v in objective.model.state_dict().items() if k.startswith(prefix)}  # identity
+        for k, v in state.items():
+            if k.startswith(prefix):
+                j, rest = k[len(prefix):].split(".", 1)
+                k = f"{prefix}{int(j) + shift}.{rest}"
+            renamed[k] = v
+        state = renamed
         print(f"train: {shift} more encoder blocks trainable than in {path}, their FiLM starting as identity")
     objective.model.load_state_dict(state)
     if objective.target is not None:
