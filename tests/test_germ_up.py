@@ -70,7 +70,9 @@ def test_sigkill_of_germ_up_still_takes_the_nodes_down(tmp_path):
         deadline = time.monotonic() + 15
         while time.monotonic() < deadline and any(alive(p) for p in nodes):
             time.sleep(0.2)
-        assert not [p for p in nodes if alive(p)], "orphaned nodes after SIGKILL of the launcher"
+        left = {p: Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="ignore")[:120]
+                for p in nodes if alive(p)}
+        assert not left, f"orphaned nodes after SIGKILL of the launcher: {left}"
     finally:
         for p in nodes:
             if alive(p):

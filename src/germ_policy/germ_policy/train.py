@@ -130,7 +130,10 @@ def warm_frozen_cache(model: GermModel, dataset, progress: bool, file: str | Non
         print("train: --frozen-cache needs the pretrained backbone (random weights differ per run); ignored")
         file = None
     if file and Path(file).exists():
-        print(f"train: {cache.load(file, tag)} frozen features from {file}")
+        try:
+            print(f"train: {cache.load(file, tag)} frozen features from {file}")
+        except ValueError as exc:  # e.g. the file of the checkpoint's prefix after --set frozen_blocks
+            raise SystemExit(f"train: --frozen-cache {exc}; pass another file (it is created)") from None
     n_ep = len(dataset.episodes)
     if sum(e.steps for e in dataset.episodes) > cache.max_items:
         print(f"train: {len(dataset)} frames exceed frozen_cache_size {cache.max_items}; caching as they come")

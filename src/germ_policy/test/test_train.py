@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -165,7 +166,7 @@ def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_pa
     """--init CKPT --set frozen_blocks=N (fewer than CKPT's): the checkpoint's FiLMs move to their
     blocks, the newly trainable blocks get identity FiLMs, and the encoder computes what it did."""
     from germ_policy.policies.germ.modeling_germ import save_pretrained
-    from germ_policy.train import init_weights
+    from germ_policy.train import init_weights, warm_frozen_cache
     torch.manual_seed(0)
     no_cache = dict(cache_frozen_features=False)  # the cache rounds to fp16 at a block that moves
     src = GermModel(small_config("rt1", frozen_blocks=15, **no_cache)).eval()
@@ -184,6 +185,13 @@ def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_pa
     images, text, _ = random_batch(dst.config, frames=2)
     with torch.no_grad():
         torch.testing.assert_close(dst.eval().frame_tokens(images, text), src.frame_tokens(images, text))
+    cached = GermModel(small_config("rt1", frozen_blocks=15))  # the checkpoint's frozen-feature file...
+    cached.frozen_cache.fill(images.flatten(0, 1), cached.encoder.frozen_features)
+    cached.frozen_cache.save(tmp_path / "fb15.safetensors", cached.frozen_tag())
+    fewer = GermModel(small_config("rt1", frozen_blocks=13))
+    with pytest.raises(SystemExit, match="--frozen-cache .*frozen=15.*another file"):  # ...is refused, clearly
+        warm_frozen_cache(fewer, SimpleNamespace(episodes=[], episode_frames=None), False,
+                          str(tmp_path / "fb15.safetensors"))
     with pytest.raises(SystemExit, match="only frozen_blocks may differ"):  # re-freezing is refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(GermModel(small_config("rt1", frozen_blocks=16, **no_cache)),
                                                                 TrainConfig()))
