@@ -344,15 +344,23 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
 
     The configs must match, except that the new one may freeze fewer encoder blocks: the
     blocks it unfreezes keep their (pretrained, checkpointed) weights and get a FiLM that
-    starts as the identity, so the fine-tune starts from exactly the checkpoint's policy."""
+    starts as the identity, so the fine-tune starts from exactly the checkpoint's policy.
+    It may also keep fewer history images: their tokens keep the position embeddings of the
+    checkpoint's most recent frames."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
-    if diff and not (diff == ["frozen_blocks"] and ours["frozen_blocks"] < theirs["frozen_blocks"]):
+    if any(k not in ("frozen_blocks", "history") or ours[k] > theirs[k] for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
-                         " (only frozen_blocks may differ, and only downwards)")
+                         " (only frozen_blocks and history may differ, and only downwards)")
     state = saved.state_dict()
-    if diff:  # films.j of the checkpoint follows block theirs_fb + j: renumber from ours_fb
+    if "history" in diff:  # the checkpoint's pos_embed: its frames' tokens, then the action positions
+        S = ours["tokens_per_image"]
+        old = state["pos_embed"]
+        state["pos_embed"] = torch.cat([old[(theirs["history"] - ours["history"]) * S:theirs["history"] * S],
+                                        old[theirs["history"] * S:]])
+        print(f"train: {ours['history']} history images instead of {theirs['history']}, the most recent ones' positions")
+    if "frozen_blocks" in diff:  # films.j of the checkpoint follows block theirs_fb + j: renumber from ours_fb
         shift = theirs["frozen_blocks"] - ours["frozen_blocks"]
         prefix = "encoder.films."
         renamed = {k: v for k, v in objective.model.state_dict().items() if k.startswith(prefix)}  # identity

@@ -192,9 +192,31 @@ def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_pa
     with pytest.raises(SystemExit, match="--frozen-cache .*frozen=15.*another file"):  # ...is refused, clearly
         warm_frozen_cache(fewer, SimpleNamespace(episodes=[], episode_frames=None), False,
                           str(tmp_path / "fb15.safetensors"))
-    with pytest.raises(SystemExit, match="only frozen_blocks may differ"):  # re-freezing is refused
+    with pytest.raises(SystemExit, match="only frozen_blocks and history may differ"):  # re-freezing is refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(GermModel(small_config("rt1", frozen_blocks=16, **no_cache)),
                                                                 TrainConfig()))
+
+
+def test_init_may_keep_fewer_history_images(tmp_path):
+    """--init CKPT --set history=H (fewer than CKPT's): the kept frames are the most recent ones,
+    with the checkpoint's position embeddings of those frames and of the action positions."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config("rt1", history=6, cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("rt1", history=2, cache_frozen_features=False)).eval()
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(dst, TrainConfig()))
+    S = src.config.tokens_per_image
+    torch.testing.assert_close(dst.pos_embed[:2 * S], src.pos_embed[4 * S:6 * S])   # frames t-1, t
+    torch.testing.assert_close(dst.pos_embed[2 * S:], src.pos_embed[6 * S:])        # start + action dims
+    torch.testing.assert_close(dst.head.weight, src.head.weight)
+    images, text, actions = random_batch(dst.config, frames=2)
+    with torch.no_grad():
+        assert torch.isfinite(dst(dst.frame_tokens(images, text), actions)[0]).all()
+    with pytest.raises(SystemExit, match="only frozen_blocks and history may differ"):  # more history: refused
+        init_weights(str(tmp_path / "ckpt"), TrainingObjective(
+            GermModel(small_config("rt1", history=7, cache_frozen_features=False)), TrainConfig()))
 
 
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):
