@@ -3,7 +3,8 @@
 `ros2 launch germ_policy germ.launch.py` does the same on a full ROS 2
 install; here ros2cli/launch are not on PyPI, so `./germ up` uses this.
 Every child runs in its own session with PR_SET_PDEATHSIG, so neither
-Ctrl-C nor a SIGKILL of the launcher leaves a node behind.
+Ctrl-C nor a SIGKILL of the launcher leaves a node behind; a small reaper
+process finishes off a node whose shutdown hangs after the launcher died.
 """
 from __future__ import annotations
 
@@ -79,7 +80,17 @@ class Graph:
             proc = subprocess.Popen(spec.argv(), stdout=out, stderr=subprocess.STDOUT if out else None,
                                     start_new_session=True, preexec_fn=_die_with_parent)
             self.procs.append((spec, proc))
+        self._start_reaper()
         return self
+
+    def _start_reaper(self) -> None:
+        # PDEATHSIG only sends SIGTERM; a node whose shutdown then hangs would outlive a
+        # SIGKILLed launcher.  The reaper (its own session: Ctrl-C does not reach it) outlives
+        # the launcher and escalates to SIGKILL.
+        pids = [str(p.pid) for _, p in self.procs]
+        subprocess.Popen([sys.executable, "-m", "germ_policy.launcher", "--reap", str(os.getpid()), *pids],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
 
     def dead(self) -> list[str]:
         """Names of nodes that exited on their own."""
@@ -108,6 +119,33 @@ class Graph:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def reap(parent: int, pids: list[int], grace_s: float = 5.0, poll_s: float = 0.2) -> None:
+    """Wait until ``parent`` dies (or every node is gone); then SIGTERM the nodes' process
+    groups and SIGKILL what is left after ``grace_s``."""
+    def alive() -> list[int]:
+        left = []
+        for pid in pids:
+            try:
+                state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if state != "Z":
+                left.append(pid)
+        return left
+
+    while os.getppid() == parent and alive():
+        time.sleep(poll_s)
+    for sig, wait in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 0.0)):
+        for pid in alive():
+            try:
+                os.killpg(pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        deadline = time.monotonic() + wait
+        while alive() and time.monotonic() < deadline:
+            time.sleep(poll_s)
 
 
 def graph_nodes(driver: str = "none", checkpoint: str = "", record: str = "", family: str = "go_to",
@@ -165,3 +203,7 @@ def main_up(argv: list[str] | None = None) -> int:
         return 0
     finally:
         graph.stop()
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--reap"]:   # the reaper of Graph._start_reaper
+    reap(int(sys.argv[2]), [int(p) for p in sys.argv[3:]])
