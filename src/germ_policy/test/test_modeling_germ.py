@@ -87,6 +87,8 @@ def test_bad_inputs_and_checkpoints_raise_clear_errors(tmp_path, model):
         model(model.frame_tokens(images[:, :3], text), actions)
     with pytest.raises(FileNotFoundError):
         resolve_checkpoint(tmp_path)
+    save_pretrained(model, tmp_path / "step_0000200" / "model")   # a training run's checkpoint
+    assert resolve_checkpoint(tmp_path / "step_0000200") == tmp_path / "step_0000200" / "model"
     with pytest.raises(ValueError, match="model must be one of"):
         small_config("rt2")
 

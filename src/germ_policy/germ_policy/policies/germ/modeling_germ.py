@@ -278,10 +278,12 @@ def load_pretrained(directory: str | Path, map_location: str = "cpu") -> GermMod
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint dir itself, or a training run dir (its ``latest.json``)."""
+    """A checkpoint dir itself, a training checkpoint (``step_N``, its ``model``), or a
+    training run dir (its ``latest.json``)."""
     path = Path(path)
-    if (path / CONFIG_NAME).is_file():
-        return path
+    for candidate in (path, path / "model"):
+        if (candidate / CONFIG_NAME).is_file():
+            return candidate
     latest = path / "latest.json"
     if latest.is_file():
         return path / json.loads(latest.read_text())["checkpoint"] / "model"
