@@ -27,6 +27,7 @@ from low_level_ctrl import command_space as cs
 
 from . import action_tokenizer
 from .data.dataset import collate  # noqa: F401  (re-exported: the same batches as the bag reader)
+from .data.dataset import keyframes
 
 COLOURS = {"red": (220, 40, 40), "blue": (40, 70, 220), "green": (40, 180, 60), "yellow": (230, 210, 40)}
 SHAPES = ("cube", "sphere")
@@ -138,6 +139,7 @@ class SyntheticEpisodeDataset(Dataset):
             "done": torch.tensor(1.0 if t == T - 1 else 0.0, dtype=torch.float32),
             "mc_return": torch.tensor(meta["mc"][t], dtype=torch.float32),
             "is_demo": meta["demo"],
+            "keyframe": bool(keyframes(action_tokenizer.decode(self.actions[e]))[t]),
             "episode": meta["id"],
             "step": t,
         }

@@ -12,6 +12,10 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     the instructed target's place (out of view / left / centre / right) from each state
     frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
     for --resume but is not part of the policy.
+  * with ``--keyframe-weight K``: the steps where a turn on the spot starts or ends weigh K
+    times the others in the batch mean.  With an image history a policy can read its own
+    last motion and copy it (the "copycat" problem of imitation with history, Wen et al.
+    2020/2021): it then keeps searching past the target, the one step where the expert stops.
 
 Reproducible and resumable: the batch of step k and every random draw inside it
 depend only on (seed, k, rank), so ``--resume`` after a kill continues exactly
@@ -82,6 +86,8 @@ class TrainConfig:
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
     grounding_weight: float = 0.0      # weight of the auxiliary target-place loss on the image tokens
                                        # (0 = off); the policies did not learn which object is named
+    keyframe_weight: float = 1.0       # loss weight of the steps that start or end a turn on the spot,
+                                       # against the copycat problem (1 = off; data/dataset.py "keyframe")
     seed: int = 0
     log_every: int = 10
     save_every: int = 200
@@ -205,14 +211,15 @@ class TrainingObjective(nn.Module):
             c = model.config
             self.grounding_head = nn.Linear(c.tokens_per_image * c.d_model, len(PLACES))
 
-    def forward(self, images, text, actions, reward, done, mc_return, target_place=None):
+    def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None):
         H = self.model.config.history
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
         logits, aux = self.model(tokens, actions)
         grounding = self._grounding_loss(tokens, target_place)
+        weights = self._sample_weights(keyframe)
         if self.target is None:
-            loss, metrics = imitation_loss(logits, actions)
+            loss, metrics = imitation_loss(logits, actions, weights)
         else:
             with torch.no_grad():
                 self.target.eval()  # clean targets: no gate noise, no dropout
@@ -222,13 +229,21 @@ class TrainingObjective(nn.Module):
             valid = self.model.valid_bins.to(logits.device)
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
                                          self.cfg.gamma, self.cfg.mc_lower_bound, valid)
-            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid)
+            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights)
         metrics["aux_loss"] = aux.detach()
         loss = loss + self.cfg.aux_weight * aux
         if grounding is not None:
             metrics["grounding_loss"], metrics["grounding_accuracy"] = grounding[0].detach(), grounding[1]
             loss = loss + self.cfg.grounding_weight * grounding[0]
         return loss, metrics
+
+    def _sample_weights(self, keyframe):
+        """keyframe_weight on the steps that start or end a turn on the spot, 1 elsewhere."""
+        if self.cfg.keyframe_weight == 1.0:
+            return None
+        if keyframe is None:
+            raise ValueError("keyframe_weight != 1 needs the keyframe flags of the batch")
+        return 1.0 + (self.cfg.keyframe_weight - 1.0) * keyframe.float()
 
     def _grounding_loss(self, tokens, target_place):
         """Cross-entropy of the target's place from each state frame's tokens, and its accuracy."""
@@ -304,7 +319,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "model", "preset", "model_overrides", "batch_size",
                 "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
-                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "seed", "init")
+                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "seed", "init")
 
 
 def _jsonable(v):
@@ -500,7 +515,7 @@ def train(cfg: TrainConfig) -> Path:
         images, actions, reward, done, mc = args
         places = batch["target_place"].to(device) if "target_place" in batch else None
         with amp:
-            loss, metrics = net(images, text, actions, reward, done, mc, places)
+            loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
@@ -534,6 +549,12 @@ def train(cfg: TrainConfig) -> Path:
 
 
 # ------------------------------------------------------------------------- CLI
+# TrainConfig fields that are plain --options of the same name.
+_INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints")
+_FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
+                  "keyframe_weight", "grad_clip")
+
+
 def parse_args(argv: list[str] | None) -> TrainConfig:
     d = TrainConfig()
     p = argparse.ArgumentParser(prog="germ train", description="Train GeRM or a baseline from episode bags.")
@@ -549,10 +570,9 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     p.add_argument("--init", default="", metavar="CKPT",
                    help="fine-tune: start from this run's / checkpoint's weights (new optimizer, step 0)")
-    for name in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers",
-                 "keep_checkpoints"):
+    for name in _INT_OPTIONS:
         p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-    for name in ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight", "grad_clip"):
+    for name in _FLOAT_OPTIONS:
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--text-cache", default=None)
@@ -585,9 +605,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
-        **{k: getattr(a, k) for k in ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every",
-                                      "workers", "keep_checkpoints", "lr", "weight_decay", "gamma", "alpha",
-                                      "target_tau", "aux_weight", "grounding_weight", "grad_clip")})
+        **{k: getattr(a, k) for k in _INT_OPTIONS + _FLOAT_OPTIONS})
     return cfg
 
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
 from germ_policy import action_tokenizer
 from germ_policy.data import episode_bag as eb
 from germ_policy.data.dataset import (
-    INDEX_FILE, EpisodeDataset, collate, index_bags, mc_returns, mix_sampler, step_frame_windows)
+    INDEX_FILE, EpisodeDataset, collate, index_bags, keyframes, mc_returns, mix_sampler, step_frame_windows)
 
 from episode_fixtures import episode_stream, write_episode
 
@@ -47,6 +48,17 @@ def test_sample_follows_the_contract(folder):
     fail = by_key[("auto_b", 9)]
     assert fail["reward"].item() == 0.0 and fail["done"].item() == 1.0 and fail["mc_return"].item() == 0.0
     assert fail["is_demo"] is False
+    assert not any(ds[i]["keyframe"] for i in range(len(ds)))   # one command all along: no keyframe
+
+
+def test_keyframes_are_where_a_turn_on_the_spot_starts_or_ends():
+    from low_level_ctrl import command_space as cs
+    cmds = np.zeros((6, cs.DIM))
+    i = cs.INDEX
+    cmds[1:3, i["wz"]] = 0.8                     # steps 1-2 turn on the spot
+    cmds[3, [i["vx"], i["wz"]]] = 0.5, 0.8       # step 3 turns while walking: not on the spot
+    cmds[5, i["wz"]] = -0.8                      # step 5 turns again (the other way)
+    assert keyframes(cmds).tolist() == [False, True, False, True, False, True]
 
 
 def test_images_next_is_the_state_at_t_plus_1(folder):

@@ -108,6 +108,20 @@ def test_imitation_loss_is_cross_entropy_of_the_data_bins():
     assert imitation_loss(perfect, actions)[1]["bin_accuracy"] == 1.0
 
 
+def test_sample_weights_weigh_the_batch_mean_of_both_losses():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 12, 256)
+    actions = torch.randint(0, 256, (2, 12))
+    targets = torch.rand(2, 12)
+    for loss_of in (lambda w: imitation_loss(logits, actions, w)[0],
+                    lambda w: q_learning_loss(logits, actions, targets, 30.0, weights=w)[0]):
+        first, second = loss_of(torch.tensor([1.0, 0.0])), loss_of(torch.tensor([0.0, 1.0]))
+        torch.testing.assert_close(loss_of(None), (first + second) / 2)
+        torch.testing.assert_close(loss_of(torch.tensor([3.0, 3.0])), loss_of(None))   # scale-free
+        torch.testing.assert_close(loss_of(torch.tensor([3.0, 1.0])), (3 * first + second) / 4)
+        assert not torch.isclose(first, second)
+
+
 def test_a_flag_dim_pushes_its_one_other_bin_with_full_weight_and_maxima_skip_invalid_bins():
     B, D, K = 4, 2, 8
     valid = torch.ones(D, K, dtype=torch.bool)

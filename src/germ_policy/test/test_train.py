@@ -162,6 +162,27 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     assert other.returncode != 0 and "its model config differs" in other.stderr
 
 
+def test_keyframe_weight_weighs_the_flagged_steps():
+    """--keyframe-weight K: flagged samples count K times in the batch mean; none flagged = plain mean."""
+    torch.manual_seed(0)
+    model = GermModel(small_config("rt1", cache_frozen_features=False)).eval()
+    images, text, actions = random_batch(model.config)
+    zeros = torch.zeros(2)
+    plain = TrainingObjective(model, TrainConfig())
+    weighted = TrainingObjective(model, TrainConfig(keyframe_weight=5.0))
+    with torch.no_grad():
+        def loss(objective, keyframe):
+            return objective(images, text, actions, zeros, zeros, zeros, None, keyframe)[0]
+        base = loss(plain, None)
+        torch.testing.assert_close(loss(weighted, torch.tensor([False, False])), base)
+        first = loss(weighted, torch.tensor([True, False]))
+        second = loss(weighted, torch.tensor([False, True]))
+        assert not torch.isclose(first, base) and not torch.isclose(first, second)
+        torch.testing.assert_close((first + second) / 2, base)   # (5a + b) / 6 + (a + 5b) / 6 = a + b
+        with pytest.raises(ValueError, match="keyframe"):
+            loss(weighted, None)
+
+
 def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_path):
     """--init CKPT --set frozen_blocks=N (fewer than CKPT's): the checkpoint's FiLMs move to their
     blocks, the newly trainable blocks get identity FiLMs, and the encoder computes what it did."""

@@ -21,6 +21,9 @@ skipped; they never stop a training run.
     episode     str, step int
     target_place int64 [history] (with ``target_places=True``): the named target's place in
                 each state frame, or -1 (data/grounding_labels.py)
+    keyframe    bool: the command starts or ends a turn on the spot (the previous step's
+                did the opposite): where the search for the target ends, the one step a
+                policy that copies its own past motion gets wrong (train.py's keyframe_weight)
 
 A bag with expert labels (/expert_command, from ``collect --driver dagger``)
 trains on those labels instead of the executed commands, and counts as a
@@ -51,6 +54,7 @@ from germ_policy import action_tokenizer
 from germ_policy.data import grounding_labels
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
+from quard_sim.tasks.episode_trace import turning_on_the_spot
 
 log = logging.getLogger(__name__)
 
@@ -199,6 +203,12 @@ def mc_returns(num_steps: int, reward: float, gamma: float) -> np.ndarray:
     return (reward * gamma ** np.arange(num_steps - 1, -1, -1, dtype=np.float64)).astype(np.float32)
 
 
+def keyframes(commands: np.ndarray) -> np.ndarray:
+    """bool [T]: step t turns on the spot and step t-1 did not, or the other way round."""
+    spin = turning_on_the_spot(commands)
+    return np.concatenate([[False], spin[1:] != spin[:-1]])
+
+
 def step_frame_windows(num_steps: int, history: int) -> np.ndarray:
     """[T, history+1] step indices: t-history+1 .. t (clamped at 0), then min(t+1, T-1)."""
     t = np.arange(num_steps)[:, None]
@@ -213,6 +223,7 @@ class _Decoded:
     actions: np.ndarray       # [T, 12] int64 bins
     mc_return: np.ndarray     # [T] float32
     reward: float
+    keyframe: np.ndarray | None = None  # [T] bool, see the module docstring
     places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
 
 
@@ -299,7 +310,8 @@ class EpisodeDataset(Dataset):
                 raise BagError(f"{entry.name}: the index says it has expert labels, the bag has none")
             commands, reward = steps.expert_commands, 1.0
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
-                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward, places=places)
+                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward,
+                       keyframe=keyframes(commands), places=places)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -332,6 +344,7 @@ class EpisodeDataset(Dataset):
             "done": torch.tensor(1.0 if last else 0.0, dtype=torch.float32),
             "mc_return": torch.tensor(dec.mc_return[t], dtype=torch.float32),
             "is_demo": self._is_demo(entry),
+            "keyframe": bool(dec.keyframe[t]),
             "episode": entry.meta.get("episode_id", entry.name),
             "step": t,
         }

@@ -8,11 +8,16 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from .weighting import weighted_mean
 
-def imitation_loss(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """logits [B, D, K], actions [B, D] -> (mean CE summed over dims, metrics)."""
+
+def imitation_loss(logits: torch.Tensor, actions: torch.Tensor,
+                   weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """logits [B, D, K], actions [B, D] -> (CE summed over dims, averaged over the batch with
+    the per-sample ``weights`` [B] if given; metrics)."""
     B, D, K = logits.shape
     ce = F.cross_entropy(logits.reshape(B * D, K), actions.reshape(B * D), reduction="none").view(B, D)
-    loss = ce.sum(dim=1).mean()
+    loss = weighted_mean(ce.sum(dim=1), weights)
     acc = (logits.argmax(-1) == actions).float().mean()
     return loss, {"ce_loss": loss.detach(), "bin_accuracy": acc.detach()}
+

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import torch
 
+from .weighting import weighted_mean
+
 
 def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Tensor, reward: torch.Tensor,
                        done: torch.Tensor, mc_return: torch.Tensor, gamma: float,
@@ -48,24 +50,26 @@ def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Ten
 
 
 def q_learning_loss(logits: torch.Tensor, actions: torch.Tensor, targets: torch.Tensor,
-                    alpha: float, valid: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                    alpha: float, valid: torch.Tensor | None = None,
+                    weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """MSE TD loss + conservative regulariser.
 
     logits:  [B, D, K] online net, teacher-forced with the dataset bins
     actions: [B, D]    dataset bins (int64)
     targets: [B, D]    from ``q_learning_targets``
     valid:   [D, K]    bins each dim can take (default: all)
+    weights: [B]       per-sample weights of the batch mean (default: equal)
     Returns (loss, metrics).
     """
     B, D, K = logits.shape
     q = torch.sigmoid(logits)                                                           # [B, D, K]
     q_data = q.gather(-1, actions[..., None]).squeeze(-1)                               # [B, D]
-    td = 0.5 * (q_data - targets).pow(2).sum(dim=1).mean()
+    td = weighted_mean(0.5 * (q_data - targets).pow(2).sum(dim=1), weights)
     unseen = torch.ones_like(q, dtype=torch.bool).scatter_(-1, actions[..., None], False)
     if valid is not None:
         unseen &= valid.bool()
     n_unseen = unseen.sum(dim=-1).clamp(min=1)                                          # [B, D]
-    conservative = 0.5 * (q.pow(2) * unseen).sum(dim=-1).div(n_unseen).sum(dim=1).mean()
+    conservative = weighted_mean(0.5 * (q.pow(2) * unseen).sum(dim=-1).div(n_unseen).sum(dim=1), weights)
     loss = td + alpha * conservative
     metrics = {
         "td_loss": td.detach(),

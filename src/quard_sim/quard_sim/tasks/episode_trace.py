@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from low_level_ctrl import command_space as cs
 from quard_sim.robot_model import ModelConfig
 from quard_sim.tasks.scenes import Scene
@@ -24,6 +26,13 @@ from quard_sim.tasks.success import TaskState, bearing
 
 HALF_FOV = ModelConfig().head_cam_half_view
 SPIN_WZ, WALK_V = 0.2, 0.1                                        # rad/s, m/s
+
+
+def turning_on_the_spot(commands) -> np.ndarray:
+    """bool [...] of commands [..., 12]: a turn (|wz| > 0.2 rad/s) without walking (< 0.1 m/s)."""
+    c = np.asarray(commands, dtype=np.float64)
+    i = cs.INDEX
+    return (np.hypot(c[..., i["vx"]], c[..., i["vy"]]) < WALK_V) & (np.abs(c[..., i["wz"]]) > SPIN_WZ)
 
 
 @dataclass
@@ -50,9 +59,7 @@ class EpisodeTrace:
             self.in_view += 1
             if self.first_seen_s is None:
                 self.first_seen_s = round(state.t, 2)
-        i = cs.INDEX
-        walking = math.hypot(float(command[i["vx"]]), float(command[i["vy"]])) >= WALK_V
-        self.spinning += int(not walking and abs(float(command[i["wz"]])) > SPIN_WZ)
+        self.spinning += int(turning_on_the_spot(command))
         self.min_dist_m = min(self.min_dist_m, dist)
         self.final_dist_m = dist
 
