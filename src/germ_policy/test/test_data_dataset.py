@@ -53,12 +53,13 @@ def test_sample_follows_the_contract(folder):
 
 def test_keyframes_are_where_a_turn_on_the_spot_starts_or_ends():
     from low_level_ctrl import command_space as cs
-    cmds = np.zeros((6, cs.DIM))
+    cmds = np.zeros((8, cs.DIM))
     i = cs.INDEX
     cmds[1:3, i["wz"]] = 0.8                     # steps 1-2 turn on the spot
     cmds[3, [i["vx"], i["wz"]]] = 0.5, 0.8       # step 3 turns while walking: not on the spot
-    cmds[5, i["wz"]] = -0.8                      # step 5 turns again (the other way)
-    assert keyframes(cmds).tolist() == [False, True, False, True, False, True]
+    cmds[5:7, i["wz"]] = -0.8                    # steps 5-6 turn again (the other way)...
+    cmds[7, i["terminate"]] = 1.0                # ...and step 7 ends the episode: not a keyframe
+    assert keyframes(cmds).tolist() == [False, True, False, True, False, True, False, False]
 
 
 def test_images_next_is_the_state_at_t_plus_1(folder):

@@ -22,8 +22,9 @@ skipped; they never stop a training run.
     target_place int64 [history] (with ``target_places=True``): the named target's place in
                 each state frame, or -1 (data/grounding_labels.py)
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
-                did the opposite): where the search for the target ends, the one step a
-                policy that copies its own past motion gets wrong (train.py's keyframe_weight)
+                did the opposite) and does not terminate: where the search for the target
+                ends, the one step a policy that copies its own past motion gets wrong
+                (train.py's keyframe_weight)
 
 A bag with expert labels (/expert_command, from ``collect --driver dagger``)
 trains on those labels instead of the executed commands, and counts as a
@@ -204,9 +205,12 @@ def mc_returns(num_steps: int, reward: float, gamma: float) -> np.ndarray:
 
 
 def keyframes(commands: np.ndarray) -> np.ndarray:
-    """bool [T]: step t turns on the spot and step t-1 did not, or the other way round."""
+    """bool [T]: step t turns on the spot and step t-1 did not, or the other way round; not the
+    terminate step (16 % of the expert's flips are its last alignment turn before it; weighted,
+    they taught "terminate after a turn" and the policy stopped while still searching)."""
     spin = turning_on_the_spot(commands)
-    return np.concatenate([[False], spin[1:] != spin[:-1]])
+    terminate = np.asarray(commands)[:, action_tokenizer.TERMINATE] >= 0.5
+    return np.concatenate([[False], spin[1:] != spin[:-1]]) & ~terminate
 
 
 def step_frame_windows(num_steps: int, history: int) -> np.ndarray:
