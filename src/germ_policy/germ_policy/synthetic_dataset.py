@@ -80,6 +80,7 @@ class SyntheticEpisodeDataset(Dataset):
         rng = np.random.default_rng(seed)
         self.frames: list[np.ndarray] = []        # per episode [T, H, W, 3]
         self.actions: list[np.ndarray] = []       # per episode [T, 12] bins
+        self.keyframe: list[np.ndarray] = []      # per episode [T] bool
         self.meta: list[dict] = []
         self.index: list[tuple[int, int]] = []    # item -> (episode, step)
         for e in range(num_episodes):
@@ -118,6 +119,7 @@ class SyntheticEpisodeDataset(Dataset):
                 mc[t] = run
             self.frames.append(np.stack(frames))
             self.actions.append(np.stack(acts))
+            self.keyframe.append(keyframes(action_tokenizer.decode(self.actions[-1])))
             self.meta.append(dict(id=f"synthetic_{seed}_{e:04d}", demo=demo, rewards=rewards, mc=mc,
                                   instruction=f"Go to the {colour} {shape} {speed} with a {gait} gait."))
             self.index.extend((e, t) for t in range(T))
@@ -139,7 +141,7 @@ class SyntheticEpisodeDataset(Dataset):
             "done": torch.tensor(1.0 if t == T - 1 else 0.0, dtype=torch.float32),
             "mc_return": torch.tensor(meta["mc"][t], dtype=torch.float32),
             "is_demo": meta["demo"],
-            "keyframe": bool(keyframes(action_tokenizer.decode(self.actions[e]))[t]),
+            "keyframe": bool(self.keyframe[e][t]),
             "episode": meta["id"],
             "step": t,
         }
