@@ -69,6 +69,23 @@ def wait_connected(pubs, proc) -> None:
     assert proc.poll() is None, f"recorder died: {proc.stdout.read()}"
 
 
+def warm_up(pubs, out: Path, timeout: float = 30) -> None:
+    """Publish short throwaway episodes until one arrives with every stream in it.
+
+    The publisher seeing a subscription does not mean the recorder has matched the
+    publisher yet (discovery completes on each side on its own); best-effort samples
+    sent before that are dropped, so a test episode sent at once could lose a stream."""
+    end = time.monotonic() + timeout
+    for k in range(1000):
+        meta = eb.EpisodeMeta(f"warm_up_{k}", family="go_to", instruction="Go to the red cube.", seed=k)
+        publish(pubs, episode_stream(meta, seconds=0.3, seed=k))
+        wait_for(lambda: (out / meta.episode_id / "metadata.yaml").exists(), 20, "a warm-up bag")
+        topics = {topic for topic, _, _ in eb.EpisodeBagReader(out / meta.episode_id).messages()}
+        if topics >= {"/camera/image_raw", "/odom", "/joint_states"} or time.monotonic() > end:
+            return
+        time.sleep(0.5)
+
+
 def publish(pubs, items, pace_s=0.002) -> None:
     """Publish rosbags messages as typed rclpy messages (rclpy serialises them itself)."""
     for topic, _, msg in items:
@@ -83,6 +100,7 @@ def test_recorder_writes_one_bag_equal_to_the_collector_format(ros, tmp_path):
     proc = start_recorder(out)
     try:
         wait_connected(pubs, proc)
+        warm_up(pubs, out)
         meta = eb.EpisodeMeta("live_ep_7", family="go_to", instruction="Go to the red cube.", seed=7, source="eval")
         items = list(episode_stream(meta, seconds=1.0, seed=7))
         publish(pubs, items)
