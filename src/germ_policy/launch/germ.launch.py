@@ -15,6 +15,10 @@ def generate_launch_description():
     checkpoint = LaunchConfiguration("checkpoint")
     record = LaunchConfiguration("record")
     sim_time = {"use_sim_time": True}
+    # As `germ up` does: the sim holds its first step until the other nodes of the graph are up.
+    wait_for = PythonExpression([
+        "','.join(['locomotion'] + {'expert': ['expert'], 'policy': ['policy']}.get('", LaunchConfiguration("driver"),
+        "', []) + (['recorder'] if '", record, "' else []))"])
     return LaunchDescription([
         DeclareLaunchArgument("driver", default_value="policy", description="policy | expert | none"),
         DeclareLaunchArgument("checkpoint", default_value="", description="policy checkpoint directory"),
@@ -24,7 +28,7 @@ def generate_launch_description():
         DeclareLaunchArgument("rtf", default_value="1.0"),
         Node(package="quard_sim", executable="sim_node", name="sim",
              parameters=[{"family": LaunchConfiguration("family"), "seed": LaunchConfiguration("seed"),
-                          "rtf": LaunchConfiguration("rtf")}]),
+                          "rtf": LaunchConfiguration("rtf"), "wait_for_nodes": wait_for}]),
         Node(package="low_level_ctrl", executable="locomotion_node", name="locomotion", parameters=[sim_time]),
         Node(package="quard_sim", executable="expert_node", name="expert", parameters=[sim_time],
              condition=LaunchConfigurationEquals("driver", "expert")),
