@@ -155,7 +155,10 @@ def warm_frozen_cache(model: GermModel, dataset, progress: bool, file: str | Non
             continue
         added += cache.fill(frames, model.encoder.frozen_features)
     if file and added:
-        cache.save(file, tag)
+        try:
+            cache.save(file, tag)
+        except OSError as exc:  # the features are in memory: train on, the next run recomputes them
+            print(f"train: could not write the frozen-feature cache {file}: {exc}; training goes on without it")
 
 
 class StepBatchSampler:

@@ -127,7 +127,7 @@ def test_batched_fill_and_shared_file_match_the_per_frame_cache(tmp_path):
     flat = images.reshape(-1, *images.shape[2:])
     assert filled.frozen_cache.fill(flat, filled.encoder.frozen_features, chunk=4) == len(flat)
     assert filled.frozen_cache.fill(flat, filled.encoder.frozen_features) == 0   # nothing left to do
-    path = tmp_path / "frozen.safetensors"
+    path = tmp_path / "runs" / "new" / "frozen.safetensors"  # folders created as needed
     filled.frozen_cache.save(path, filled.frozen_tag())
     shared = GermModel(cfg).train()
     shared.load_state_dict(per_frame.state_dict())

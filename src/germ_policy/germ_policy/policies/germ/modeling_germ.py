@@ -84,6 +84,7 @@ class FrozenFeatureCache:
         keys = torch.tensor(np.frombuffer(b"".join(self._store), np.uint8).reshape(len(self._store), -1))
         feats = torch.stack([f.cpu() for f in self._store.values()])
         path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)  # a fresh checkout has no runs/ yet
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         save_file({"keys": keys, "features": feats}, str(tmp), metadata={"encoder": tag})
         os.replace(tmp, path)
