@@ -8,6 +8,7 @@ left unzeroed by rclpy, so raw bytes differ in padding only.)  A SIGKILL mid-epi
 """
 from __future__ import annotations
 
+import itertools
 import random
 import signal
 import subprocess
@@ -76,7 +77,7 @@ def warm_up(pubs, out: Path, timeout: float = 30) -> None:
     publisher yet (discovery completes on each side on its own); best-effort samples
     sent before that are dropped, so a test episode sent at once could lose a stream."""
     end = time.monotonic() + timeout
-    for k in range(1000):
+    for k in itertools.count():
         meta = eb.EpisodeMeta(f"warm_up_{k}", family="go_to", instruction="Go to the red cube.", seed=k)
         publish(pubs, episode_stream(meta, seconds=0.3, seed=k))
         wait_for(lambda: (out / meta.episode_id / "metadata.yaml").exists(), 20, "a warm-up bag")
