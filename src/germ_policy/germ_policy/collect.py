@@ -13,6 +13,10 @@ from the live graph.  Drivers:
 * ``dagger``    - the checkpoint drives (the expert with chance ``--beta`` per tick)
                   and the expert's command for every visited state goes to the
                   bag's /expert_command: DAgger data (training learns those labels)
+* ``dart``      - the expert drives, but what is executed drifts (correlated noise)
+                  and lags a tick or two; the expert's clean command for every
+                  visited state goes to /expert_command: DART data (Laskey et al.
+                  2017), corrections from near-expert states without a policy
 
 Episode ``i`` of a collection has seed ``--seed + i`` and family
 ``families[i % len(families)]``, so a run is reproducible and ``--shard I/N``
@@ -23,6 +27,7 @@ that fails is stored with source ``auto``: it is no demonstration.
     germ collect --driver expert --episodes 100 --workers 2 --out bags/demo
     germ collect --driver perturbed --episodes 40 --out bags/auto --seed 100000
     germ collect --driver dagger --policy runs/rt1 --episodes 100 --out bags/dagger --seed 700000
+    germ collect --driver dart --episodes 500 --out bags/dart --seed 800000
 """
 from __future__ import annotations
 
@@ -44,7 +49,7 @@ from tqdm import tqdm
 from germ_policy.data import episode_bag as eb
 from low_level_ctrl import command_space as cs
 
-DRIVERS = ("expert", "perturbed", "policy", "dagger")
+DRIVERS = ("expert", "perturbed", "policy", "dagger", "dart")
 
 
 @dataclass
@@ -55,6 +60,17 @@ class PerturbConfig:
     max_delay_ticks: int = 3           # commands arrive 0..3 policy ticks (0..0.6 s) late
     p_wrong_target: float = 0.35       # chance per episode to head for another object for a while
     wrong_target_s: tuple[float, float] = (2.0, 6.0)  # for this long, starting in the first 40 %
+
+
+@dataclass
+class DartConfig:
+    """The disturbance DART injects into the expert's executed commands."""
+
+    noise: tuple[float, float, float] = (0.12, 0.08, 0.35)  # stationary std of vx, vy (m/s), wz (rad/s)
+    # AR(1) noise with this time constant: a drift the expert has to correct.  White noise
+    # at 5 Hz is averaged away by the legs and leaves the robot on the expert's path.
+    correlation_s: float = 1.0
+    max_delay_ticks: int = 2           # executed 0..2 policy ticks late: a learner's late reaction
 
 
 @dataclass
@@ -84,6 +100,7 @@ class CollectConfig:
     max_seconds: float = 0.0           # > 0: end episodes after this much sim time (timeout); 0 = task timeouts
     gaits: tuple[str, ...] = ()        # gait words to cycle through (episode i: gaits[i % G]); () = drawn
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    dart: DartConfig = field(default_factory=DartConfig)
 
     def check(self) -> "CollectConfig":
         from quard_sim.tasks.vocabulary import FAMILIES, SPLITS
@@ -232,8 +249,41 @@ class DaggerDriver:
         return self.label if self.rng.random() < self.beta else cmd
 
 
+class DartDriver:
+    """DART (Laskey et al., 2017): the expert drives through a disturbance and labels every state.
+
+    Like DAgger the bag holds the expert's clean command for each visited state in ``label``
+    (/expert_command), but the states come from the expert itself, drifted by correlated
+    velocity noise and a short reaction delay, not from a policy: the data shows how to
+    recover from the errors a learner makes (cutting a corner, turning past the target)
+    while staying close to the expert's own distribution.  No checkpoint needed.
+    """
+
+    def __init__(self, scene, job: Job, cfg: CollectConfig):
+        from quard_sim.tasks.expert import Expert
+        d = cfg.dart
+        self.expert = Expert(scene)
+        self.rng = np.random.default_rng([job.seed, 0xDA27])  # reproducible per episode
+        self.rho = math.exp(-1.0 / (cfg.policy_hz * d.correlation_s)) if d.correlation_s > 0 else 0.0
+        self.sigma = np.asarray(d.noise, dtype=float)
+        self.drift = self.rng.normal(0.0, self.sigma)  # start in the stationary distribution
+        self.delay = collections.deque(maxlen=int(self.rng.integers(0, d.max_delay_ticks + 1)) + 1)
+        self.label: np.ndarray | None = None
+
+    def act(self, state, frame: np.ndarray) -> np.ndarray:
+        self.label = cs.clamp(self.expert.act(state))
+        self.drift = self.rho * self.drift + math.sqrt(1.0 - self.rho ** 2) * self.rng.normal(0.0, self.sigma)
+        cmd = self.label.copy()
+        # Only while the expert moves: a robot told to stand (before terminate) that keeps
+        # drifting never meets the "standing still" rule, and learners err while moving.
+        if np.abs(cmd[:3]).max() > 0.05:
+            cmd[:3] += self.drift
+        self.delay.append(cmd)
+        return self.delay[0]
+
+
 DRIVER_CLASSES = {"expert": ExpertDriver, "perturbed": PerturbedDriver, "policy": PolicyDriver,
-                  "dagger": DaggerDriver}
+                  "dagger": DaggerDriver, "dart": DartDriver}
 
 
 # --------------------------------------------------------------------------- one episode
@@ -439,6 +489,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--label-memory-s", type=float, default=d.label_memory_s,
                     help="dagger: the labelling expert searches again for a target out of view this long "
                          "(0 = fully privileged labels)")
+    ap.add_argument("--dart-scale", type=float, default=1.0,
+                    help="dart: multiply the drift's standard deviations (0 = the expert, delayed)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -451,7 +503,10 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     driver = a.driver or ("policy" if a.policy else "expert")
     out = a.out or Path("bags") / driver
     families = tuple(f.strip() for f in a.families.split(",") if f.strip())
-    return replace(d, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
+    if not (a.dart_scale >= 0 and math.isfinite(a.dart_scale)):
+        ap.error(f"--dart-scale must be >= 0, got {a.dart_scale}")
+    dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise))
+    return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -186,3 +187,33 @@ def test_dagger_driver_executes_the_mixture_and_records_the_experts_labels(tmp_p
     ds = EpisodeDataset(tmp_path / "beta0", progress=False)
     assert ds.is_demo_mask().all()
     assert ds[0]["actions"].tolist() == action_tokenizer.encode(dag.expert_commands[0]).tolist()
+
+
+def test_dart_driver_executes_a_drifted_expert_and_records_its_clean_labels(tmp_path):
+    """--driver dart: the executed commands drift away from the expert's labels (velocities only,
+    reproducibly per seed); every tick keeps the expert's clean command, and training learns those."""
+    from germ_policy import action_tokenizer
+
+    common = dict(families=("go_avoid",), episodes=1, seed=5, image_size=48, max_seconds=2.0, workers=1)
+
+    def steps_of(out, **kw):
+        (res,) = collect(CollectConfig(out=tmp_path / out, driver="dart", **common, **kw), progress=False)
+        assert "error" not in res, res
+        with eb.EpisodeBagReader(tmp_path / out / res["episode_id"]) as r:
+            return r.meta, r.read_steps()
+
+    meta, a = steps_of("a")
+    _, b = steps_of("b")
+    assert meta.driver == "dart" and a.expert_commands.shape == a.commands.shape
+    assert np.array_equal(a.commands, b.commands) and np.array_equal(a.expert_commands, b.expert_commands)
+    moving = np.abs(a.expert_commands[:, :3]).max(axis=1) > 0.05
+    assert moving.sum() >= 5
+    executed_vs_label = a.commands[:, :3] - a.expert_commands[:, :3]
+    assert np.abs(executed_vs_label[moving]).max() > 0.05          # the drift is executed ...
+    assert np.allclose(a.commands[:, 3:11], a.expert_commands[:, 3:11])  # ... on velocities only
+
+    _, still = steps_of("clean", dart=replace(CollectConfig().dart, noise=(0.0, 0.0, 0.0), max_delay_ticks=0))
+    assert np.allclose(still.commands, still.expert_commands)     # no disturbance: the expert itself
+    ds = EpisodeDataset(tmp_path / "a", progress=False)
+    assert ds.is_demo_mask().all()
+    assert ds[0]["actions"].tolist() == action_tokenizer.encode(a.expert_commands[0]).tolist()
