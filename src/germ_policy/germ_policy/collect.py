@@ -491,6 +491,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
                          "(0 = fully privileged labels)")
     ap.add_argument("--dart-scale", type=float, default=1.0,
                     help="dart: multiply the drift's standard deviations (0 = the expert, delayed)")
+    ap.add_argument("--dart-delay", type=int, default=d.dart.max_delay_ticks,
+                    help="dart: each episode executes 0..N policy ticks late (0 = no delay)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -505,7 +507,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     families = tuple(f.strip() for f in a.families.split(",") if f.strip())
     if not (a.dart_scale >= 0 and math.isfinite(a.dart_scale)):
         ap.error(f"--dart-scale must be >= 0, got {a.dart_scale}")
-    dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise))
+    if a.dart_delay < 0:
+        ap.error(f"--dart-delay must be >= 0, got {a.dart_delay}")
+    dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))

@@ -217,3 +217,15 @@ def test_dart_driver_executes_a_drifted_expert_and_records_its_clean_labels(tmp_
     ds = EpisodeDataset(tmp_path / "a", progress=False)
     assert ds.is_demo_mask().all()
     assert ds[0]["actions"].tolist() == action_tokenizer.encode(a.expert_commands[0]).tolist()
+
+
+def test_dart_options_scale_the_drift_and_set_the_delay():
+    from germ_policy.collect import parse_args
+
+    cfg = parse_args(["--driver", "dart", "--dart-scale", "0.5", "--dart-delay", "0"])
+    assert np.allclose(cfg.dart.noise, np.array(CollectConfig().dart.noise) * 0.5)
+    assert cfg.dart.max_delay_ticks == 0
+    assert parse_args(["--driver", "dart"]).dart == CollectConfig().dart
+    for bad in (["--dart-delay", "-1"], ["--dart-scale", "nan"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--driver", "dart", *bad])
