@@ -49,6 +49,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
+from .data.dataset import sample_weights
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
 from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
 from .rl.imitation_loss import imitation_loss
@@ -63,6 +64,8 @@ class TrainConfig:
     data: list[str] = field(default_factory=list)   # bag folders (each holds episode bags)
     synthetic_episodes: int = 0        # >0: use the synthetic toy dataset instead of bags
     demo_ratio: float | None = PAPER_DEMO_RATIO   # fraction of demo samples per batch; None = as stored
+    balance_families: bool = False     # draw every task family equally often (within demos and within
+                                       # sub-optimal data), not in proportion to its steps
     model: str = "germ"                # germ | germ_no_moe | germ_no_rl | rt1
     preset: str = "tiny"               # paper | tiny
     model_overrides: dict = field(default_factory=dict)  # GermConfig fields to change
@@ -107,6 +110,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
         if cfg.grounding_weight > 0:
             raise SystemExit("train: --grounding-weight needs episode bags (the synthetic toy data has no scenes)")
+        if cfg.balance_families:
+            raise SystemExit("train: --balance-families needs episode bags (the synthetic toy data has no families)")
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
                                        gamma=cfg.gamma, image_size=model_cfg.image_size)
@@ -164,22 +169,14 @@ def warm_frozen_cache(model: GermModel, dataset, progress: bool, file: str | Non
 class StepBatchSampler:
     """Yields, for steps start..steps-1, this rank's share of the step's global batch.
 
-    The global batch of step k is drawn (with replacement, at ``demo_ratio``)
+    The global batch of step k is drawn (with replacement, by ``sample_weights``)
     from a generator seeded by (seed, k) alone, so resuming at any step and any
     number of workers reproduce the same batches.
     """
 
     def __init__(self, is_demo: np.ndarray, demo_ratio: float | None, batch_size: int, seed: int,
-                 start: int, steps: int, rank: int = 0, world: int = 1):
-        n_demo, n_sub = int(is_demo.sum()), int((~is_demo).sum())
-        if demo_ratio is None or n_demo == 0 or n_sub == 0:
-            if demo_ratio is not None:
-                print(f"train: {n_demo} demo / {n_sub} sub-optimal samples, demo ratio {demo_ratio} cannot be met; "
-                      "sampling uniformly")
-            weights = np.ones(len(is_demo))
-        else:
-            weights = np.where(is_demo, demo_ratio / n_demo, (1.0 - demo_ratio) / n_sub)
-        self.weights = torch.as_tensor(weights, dtype=torch.double)
+                 start: int, steps: int, rank: int = 0, world: int = 1, groups: np.ndarray | None = None):
+        self.weights = torch.as_tensor(sample_weights(is_demo, demo_ratio, groups), dtype=torch.double)
         self.batch_size, self.seed, self.start, self.steps = batch_size, seed, start, steps
         self.rank, self.world = rank, world
 
@@ -320,7 +317,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 
 
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
-RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "model", "preset", "model_overrides", "batch_size",
+RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "model", "preset", "model_overrides", "batch_size",
                 "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
                 "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "seed", "init")
 
@@ -494,8 +491,9 @@ def train(cfg: TrainConfig) -> Path:
     dataset = build_dataset(cfg, model_cfg)
     warm_frozen_cache(model, dataset, cfg.progress and rank == 0, cfg.frozen_cache_file if rank == 0 else None)
     from .data.dataset import collate
+    groups = dataset.family_per_sample() if cfg.balance_families else None
     sampler = StepBatchSampler(np.asarray(dataset.is_demo_mask(), bool), cfg.demo_ratio, cfg.batch_size,
-                               cfg.seed, start, cfg.steps, rank, world)
+                               cfg.seed, start, cfg.steps, rank, world, groups)
     loader = torch.utils.data.DataLoader(dataset, batch_sampler=sampler, num_workers=cfg.workers,
                                          collate_fn=collate, persistent_workers=False)
     net = objective
@@ -565,6 +563,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--synthetic-episodes", type=int, default=0, help="train on N synthetic toy episodes instead")
     p.add_argument("--demo-ratio", type=float, default=d.demo_ratio,
                    help="fraction of demo samples per batch (paper 0.7569); negative = as stored")
+    p.add_argument("--balance-families", action="store_true",
+                   help="draw each task family equally often, not in proportion to its steps")
     p.add_argument("--model", choices=MODELS, default=d.model)
     p.add_argument("--preset", choices=PRESETS, default=d.preset)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -605,6 +605,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     cfg = TrainConfig(
         data=a.data, synthetic_episodes=a.synthetic_episodes,
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
+        balance_families=a.balance_families,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,

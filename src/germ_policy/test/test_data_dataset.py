@@ -146,10 +146,13 @@ def test_bag_damaged_during_training_does_not_stop_it(folder):
 
 def test_mix_sampler_draws_demos_at_the_given_ratio(tmp_path):
     for i in range(3):
-        write_episode(tmp_path, f"demo_{i}", source="demo", seed=i)
+        write_episode(tmp_path, f"demo_{i}", source="demo", seed=i, family="stop" if i == 0 else "go_to")
     write_episode(tmp_path, "auto_0", source="auto", seed=9)
     ds = EpisodeDataset(tmp_path, progress=False)
     assert ds.is_demo_mask().mean() == 0.75
+    families = ds.family_per_sample()
+    assert len(families) == len(ds) and set(families) == {"stop", "go_to"}
+    assert all(families[i] == ds.episodes[ds.locate(i)[0]].meta["family"] for i in range(len(ds)))
     draws = list(mix_sampler(ds, demo_ratio=0.25, num_samples=4000, seed=0))
     demo_share = ds.is_demo_mask()[draws].mean()
     assert abs(demo_share - 0.25) < 0.03

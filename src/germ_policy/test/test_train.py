@@ -141,6 +141,24 @@ def test_step_batches_keep_the_demo_ratio_and_split_across_ranks():
         assert sorted(r0[k] + r1[k]) == sorted(full[k]) and len(r0[k]) == 8
 
 
+def test_balanced_families_are_drawn_equally_often_on_each_side():
+    """--balance-families: a family with few steps is drawn as often as one with many, within the
+    demos and within the sub-optimal samples, and the demo ratio still holds."""
+    import numpy as np
+    from germ_policy.train import StepBatchSampler, sample_weights
+    is_demo = np.zeros(1000, bool)
+    is_demo[:600] = True
+    groups = np.array(["stop"] * 60 + ["go_to"] * 540 + ["stop"] * 300 + ["go_to"] * 100)
+    w = sample_weights(is_demo, 0.75, groups)
+    assert np.isclose(w.sum(), 1.0) and np.isclose(w[is_demo].sum(), 0.75)
+    for side, mass in ((is_demo, 0.75), (~is_demo, 0.25)):
+        for g in ("stop", "go_to"):
+            assert np.isclose(w[side & (groups == g)].sum(), mass / 2)
+    drawn = np.array([i for b in StepBatchSampler(is_demo, 0.75, 32, 0, 0, 400, groups=groups) for i in b])
+    assert abs(np.mean(groups[drawn[is_demo[drawn]]] == "stop") - 0.5) < 0.03   # 10 % of the demo steps
+    assert np.allclose(sample_weights(is_demo, 0.75), StepBatchSampler(is_demo, 0.75, 4, 0, 0, 1).weights.numpy())
+
+
 def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     """--init RUN: a new run (step 0, fresh optimizer) whose weights start as RUN's; lr 0 keeps them."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -278,6 +278,11 @@ class EpisodeDataset(Dataset):
         demo = np.array([self._is_demo(e) for e in self.episodes])
         return np.repeat(demo, [e.steps for e in self.episodes])
 
+    def family_per_sample(self) -> np.ndarray:
+        """Per sample: the task family of its episode (str)."""
+        fams = np.array([str(e.meta.get("family", "")) for e in self.episodes])
+        return np.repeat(fams, [e.steps for e in self.episodes])
+
     def episode_frames(self, ep: int) -> np.ndarray:
         """All step frames [T, H, W, 3] uint8 of episode ``ep`` (decoded once, then cached)."""
         return self._decode(ep).step_frames
@@ -375,6 +380,27 @@ def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def sample_weights(is_demo: np.ndarray, demo_ratio: float | None, groups: np.ndarray | None = None) -> np.ndarray:
+    """Per-sample draw probability: ``demo_ratio`` of the mass on the demos, the rest on the
+    sub-optimal samples; with ``groups`` (e.g. each sample's task family) every group gets an
+    equal share of its side's mass, so a family with short episodes is drawn as often as one
+    with long ones.  Uniform over the samples otherwise."""
+    n_demo, n_sub = int(is_demo.sum()), int((~is_demo).sum())
+    if demo_ratio is None or n_demo == 0 or n_sub == 0:
+        if demo_ratio is not None:
+            log.warning("%d demo / %d sub-optimal samples: demo ratio %.3f cannot be met; sampling uniformly",
+                        n_demo, n_sub, demo_ratio)
+        sides = [(np.ones(len(is_demo), bool), 1.0)]
+    else:
+        sides = [(is_demo, demo_ratio), (~is_demo, 1.0 - demo_ratio)]
+    weights = np.zeros(len(is_demo))
+    for side, mass in sides:
+        cells = [side] if groups is None else [side & (groups == g) for g in np.unique(groups[side])]
+        for cell in cells:
+            weights[cell] = mass / len(cells) / cell.sum()
+    return weights
+
+
 def mix_sampler(dataset: EpisodeDataset, demo_ratio: float = PAPER_DEMO_RATIO,
                 num_samples: int | None = None, seed: int = 0) -> WeightedRandomSampler:
     """Sample with replacement so that ``demo_ratio`` of the draws are demonstrations.
@@ -385,12 +411,7 @@ def mix_sampler(dataset: EpisodeDataset, demo_ratio: float = PAPER_DEMO_RATIO,
     if not 0.0 <= demo_ratio <= 1.0:
         raise ValueError(f"demo_ratio must be in [0, 1], got {demo_ratio}")
     demo = dataset.is_demo_mask()
-    n_demo, n_sub = int(demo.sum()), int((~demo).sum())
-    if n_demo == 0 or n_sub == 0:
-        log.warning("dataset has %d demo and %d sub-optimal samples: ratio %.3f cannot be met", n_demo, n_sub, demo_ratio)
-        weights = np.ones(len(demo))
-    else:
-        weights = np.where(demo, demo_ratio / n_demo, (1.0 - demo_ratio) / n_sub)
+    weights = sample_weights(demo, demo_ratio)
     gen = torch.Generator().manual_seed(seed)
     return WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), num_samples or len(demo),
                                  replacement=True, generator=gen)
