@@ -29,9 +29,9 @@ def parse_args(argv):
                     help="auto: the GeRM policy if a checkpoint is there, else the privileged expert")
     ap.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
     ap.add_argument("--square", action="store_true", help="trot a square (no task) and print tracking errors")
-    # Seed 1: a scene the committed checkpoint completes on the default instruction (in-process
-    # and through the graph, fourth session); on seed 0 it goes to another object. It completes
-    # ~18 % of random episodes (docs/results.md), so other seeds mostly show its failures.
+    # Seed 1: a scene the committed checkpoint completes on the default instruction (through the
+    # graph, 2 of 2 runs in the twelfth session, as its predecessors did). It completes ~46 % of
+    # random seen episodes (docs/results.md), so other seeds often show its failures.
     ap.add_argument("--seed", type=int, default=1, help="scene seed (default 1, see docs/results.md)")
     ap.add_argument("--rtf", type=float, default=1.0, help="real-time factor of the simulator")
     ap.add_argument("--timeout", type=float, default=240.0, help="wall-clock seconds before giving up")
