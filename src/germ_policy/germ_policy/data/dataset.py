@@ -33,8 +33,9 @@ expert's, who succeeds from them (DAgger's relabelling).  The reward of the
 executed commands does not belong to the labels, so it is not used; set
 ``expert_labels=False`` to train on what was executed, with its real reward.
 
-``mix_sampler`` draws demos and sub-optimal samples at a fixed ratio (the
-paper: 75.69 % / 24.31 %).
+``sample_weights`` (the trainer's) and ``mix_sampler`` draw demos and sub-optimal
+samples at a fixed ratio (the paper: 75.69 % / 24.31 %); ``sample_weights`` can also
+give every task family an equal share (``train --balance-families``).
 """
 from __future__ import annotations
 
