@@ -4,16 +4,21 @@
     python benchmarks/expert.py --episodes 10          # quick figure
     python benchmarks/expert.py --gaits trotting       # only the gait the controller walks reliably
     python benchmarks/expert.py --backend kinematic    # the planner alone, without legs (seconds)
+    python benchmarks/expert.py --watch-target 80      # crab-walk facing the target (ExpertConfig.watch_target)
 
 Episode i of a family uses seed --seed + i, gait word gaits[i % G] and speed
-word speeds[(i + i // G) % S] (G gaits, S speeds), so that every gait and every
-speed word appears early and all pairs are covered.
+word speeds[(i + i // L) % S] (G gaits, S speeds, L = lcm(G, S)), so that every gait and
+every speed word appears early and the first G*S episodes hold every pair (with
+i // G in place of i // L, two gaits never met "quickly").  "out of view" is the share of the
+walking ticks, after the target was first seen, with the target outside the head camera's
+view: what a policy imitating the expert from images cannot see.
 The last line is one JSON object of figures.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from collections import defaultdict
@@ -23,17 +28,18 @@ from tqdm import tqdm
 
 from low_level_ctrl import command_space as cs
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.expert import Expert
+from quard_sim.tasks.episode_trace import HALF_FOV
+from quard_sim.tasks.expert import Expert, ExpertConfig
 from quard_sim.tasks.instructions import render, with_words
 from quard_sim.tasks.scenes import make_scene
-from quard_sim.tasks.success import Status, TaskCheck
+from quard_sim.tasks.success import Status, TaskCheck, bearing
 
 I = cs.INDEX
 
 
-def run_kinematic(scene):
+def run_kinematic(scene, cfg: ExpertConfig):
     from quard_sim.tasks.kinematic_world import KinematicWorld
-    world, expert, check = KinematicWorld(scene), Expert(scene), TaskCheck(scene)
+    world, expert, check = KinematicWorld(scene), Expert(scene, cfg), TaskCheck(scene)
     ticks = []
     while True:
         st = world.task_state()
@@ -46,10 +52,10 @@ def run_kinematic(scene):
         world.step(cmd, 0.2)
 
 
-def run_mujoco(episode, scene):
+def run_mujoco(episode, scene, cfg: ExpertConfig):
     ticks = []
     scene = episode.reset(instruction=scene.instruction, seed=scene.seed, split=scene.split)
-    report = episode.run(Expert(scene).act, on_tick=lambda r: ticks.append((r.state, r.command)))
+    report = episode.run(Expert(scene, cfg).act, on_tick=lambda r: ticks.append((r.state, r.command)))
     return report.status, report.detail, report.elapsed, ticks
 
 
@@ -62,7 +68,10 @@ def main() -> None:
     ap.add_argument("--split", choices=V.SPLITS, default="seen")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend", choices=("mujoco", "kinematic"), default="mujoco")
+    ap.add_argument("--watch-target", type=float, default=0.0, metavar="DEG",
+                    help="ExpertConfig.watch_target in degrees (0 = face along the path)")
     a = ap.parse_args()
+    expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),
@@ -78,24 +87,30 @@ def main() -> None:
     rows = []
     t0 = time.perf_counter()
     jobs = [(f, i) for f in families for i in range(a.episodes)]
+    pair_cycle = math.lcm(len(gaits), len(speeds))
     bar = tqdm(jobs, desc=f"expert ({a.backend})", unit="ep", dynamic_ncols=True, mininterval=2.0)
     ok = 0
     for n, (family, i) in enumerate(bar, 1):
         seed = a.seed + i
-        gait, speed = gaits[i % len(gaits)], speeds[(i + i // len(gaits)) % len(speeds)]
+        gait, speed = gaits[i % len(gaits)], speeds[(i + i // pair_cycle) % len(speeds)]
         base = make_scene(family, seed, split=a.split)
         spec = with_words(base.spec, speed=speed, gait=gait)
         scene = make_scene(family, seed, split=a.split, spec=spec, instruction=render(spec, a.split, index=i % 2 if a.split == "seen" else 0))
-        status, detail, elapsed, ticks = (run_kinematic(scene) if episode is None else run_mujoco(episode, scene))
+        status, detail, elapsed, ticks = (run_kinematic(scene, expert_cfg) if episode is None
+                                          else run_mujoco(episode, scene, expert_cfg))
         cmds = np.array([c for _, c in ticks])
         v_cmd = np.hypot(cmds[:, I["vx"]], cmds[:, I["vy"]])
         moving = v_cmd > 0.05
         v_meas = np.array([st.speed for st, _ in ticks])
+        in_view = np.array([abs(bearing(st, st.ball_xy if family == "stop" else scene.target.xy)) <= HALF_FOV
+                            for st, _ in ticks])
+        walking_seen = (v_cmd > 0.1) & (np.cumsum(in_view) > 0)
         ok += status == Status.SUCCESS
         rows.append(dict(family=family, seed=seed, gait=gait, speed=speed, status=status.name, detail=detail,
                          elapsed=elapsed, gait_match=bool(all(cs.gait_of(c) == V.GAIT_WORDS[gait] for c in cmds)),
                          v_cmd=float(v_cmd[moving].mean()) if moving.any() else np.nan,
-                         v_meas=float(v_meas[moving].mean()) if moving.any() else np.nan))
+                         v_meas=float(v_meas[moving].mean()) if moving.any() else np.nan,
+                         walk_ticks=int(walking_seen.sum()), walk_out_of_view=int((walking_seen & ~in_view).sum())))
         bar.set_postfix(success=f"{ok / n:.0%}")
     wall = time.perf_counter() - t0
 
@@ -107,7 +122,11 @@ def main() -> None:
         by[r["family"]].append(r)
     print(f"\nExpert on the {a.backend} backend, split {a.split}, {a.episodes} episodes per family, "
           f"gaits {','.join(gaits)}, {wall:.0f} s wall")
-    head = f"{'family':<12} {'success %':>9} " + " ".join(f"{g:>10}" for g in gaits) + f" {'mean s':>7}  failures"
+    def out_of_view(rs):
+        return 100.0 * sum(r["walk_out_of_view"] for r in rs) / max(sum(r["walk_ticks"] for r in rs), 1)
+
+    head = (f"{'family':<12} {'success %':>9} " + " ".join(f"{g:>10}" for g in gaits)
+            + f" {'mean s':>7} {'out of view %':>13}  failures")
     print(head)
     print("-" * len(head))
     for f in families:
@@ -119,7 +138,7 @@ def main() -> None:
         per_gait = " ".join(f"{pct([r for r in rs if r['gait'] == g]):>10.0f}" for g in gaits)
         mean_t = np.mean([r["elapsed"] for r in rs if r["status"] == "SUCCESS"] or [np.nan])
         top = ", ".join(f"{k} x{v}" for k, v in sorted(fails.items(), key=lambda kv: -kv[1])[:3])
-        print(f"{f:<12} {pct(rs):>9.1f} {per_gait} {mean_t:>7.1f}  {top}")
+        print(f"{f:<12} {pct(rs):>9.1f} {per_gait} {mean_t:>7.1f} {out_of_view(rs):>13.1f}  {top}")
     print(f"{'all':<12} {pct(rows):>9.1f} " + " ".join(f"{pct([r for r in rows if r['gait'] == g]):>10.1f}" for g in gaits))
     failed = [r for r in rows if r["status"] != "SUCCESS"]
     if failed:
@@ -139,6 +158,7 @@ def main() -> None:
     ordered = [speed_cmd[s] for s in V.SPEED_WORDS if s in speed_cmd]
     figures = {f"{f}_success_pct": round(pct(by[f]), 1) for f in families}
     figures.update({f"{g}_success_pct": round(pct([r for r in rows if r["gait"] == g]), 1) for g in gaits})
+    figures.update({f"{f}_walking_out_of_view_pct": round(out_of_view(by[f]), 1) for f in families})
     figures.update({
         "min_family_success_pct": round(min(pct(by[f]) for f in families), 1),
         "all_success_pct": round(pct(rows), 1),
@@ -148,6 +168,7 @@ def main() -> None:
         "speed_ordered": bool(len(ordered) > 1 and all(x < y for x, y in zip(ordered, ordered[1:]))),
         "episodes_per_family": a.episodes,
         "backend": a.backend,
+        "watch_target_deg": a.watch_target,
         "wall_s": round(wall, 1),
     })
     print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in figures.items()}))

@@ -87,6 +87,8 @@ class CollectConfig:
     beta: float = 0.25                 # dagger: chance per tick that the expert's command is executed
     label_memory_s: float = 1.2        # dagger: the labelling expert forgets a target out of view this
                                        # long (the policy's 6-tick image history); 0 = fully privileged
+    watch_target_deg: float = 0.0      # > 0: the expert crab-walks facing its target when its path
+                                       # turns at most this far from it (ExpertConfig.watch_target)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -115,6 +117,8 @@ class CollectConfig:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
         if not (self.label_memory_s >= 0 and math.isfinite(self.label_memory_s)):
             raise ValueError(f"label_memory_s must be >= 0, got {self.label_memory_s}")
+        if not 0.0 <= self.watch_target_deg <= 90.0:
+            raise ValueError(f"watch_target_deg must be in [0, 90] (more would walk backwards), got {self.watch_target_deg}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -159,10 +163,15 @@ def plan(cfg: CollectConfig) -> list[Job]:
 
 
 # --------------------------------------------------------------------------- drivers
+def make_expert(scene, cfg: CollectConfig, **overrides):
+    """The privileged expert with this collection's options."""
+    from quard_sim.tasks.expert import Expert, ExpertConfig
+    return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg), **overrides))
+
+
 class ExpertDriver:
     def __init__(self, scene, job: Job, cfg: CollectConfig):
-        from quard_sim.tasks.expert import Expert
-        self.expert = Expert(scene)
+        self.expert = make_expert(scene, cfg)
 
     def act(self, state, frame: np.ndarray) -> np.ndarray:
         return self.expert.act(state)
@@ -172,11 +181,10 @@ class PerturbedDriver:
     """The expert, made sub-optimal: noise, a reaction delay and sometimes a wrong target."""
 
     def __init__(self, scene, job: Job, cfg: CollectConfig):
-        from quard_sim.tasks.expert import Expert
         p = cfg.perturb
         self.rng = np.random.default_rng([job.seed, 0x5EED])  # reproducible per episode
         self.noise = np.asarray(p.noise)
-        self.expert = Expert(scene)
+        self.expert = make_expert(scene, cfg)
         self.delay = collections.deque(maxlen=int(self.rng.integers(0, p.max_delay_ticks + 1)) + 1)
         self.wrong, self.wrong_window = None, (math.inf, math.inf)
         others = scene.others()
@@ -186,7 +194,7 @@ class PerturbedDriver:
             decoy = others[int(self.rng.integers(len(others)))]
             objs = [replace(o, xy=decoy.xy) if o.is_target else replace(o, xy=scene.target.xy) if o is decoy else o
                     for o in scene.objects]
-            self.wrong = Expert(replace(scene, objects=objs))
+            self.wrong = make_expert(replace(scene, objects=objs), cfg)
             timeout = SuccessConfig().timeouts.get(scene.family, 30.0)
             start = self.rng.uniform(0.0, 0.4 * timeout)
             self.wrong_window = (start, start + self.rng.uniform(*p.wrong_target_s))
@@ -236,9 +244,8 @@ class DaggerDriver:
     """
 
     def __init__(self, scene, job: Job, cfg: CollectConfig):
-        from quard_sim.tasks.expert import Expert, ExpertConfig
         self.policy = PolicyDriver(scene, job, cfg)
-        self.expert = Expert(scene, ExpertConfig(forget_after_s=cfg.label_memory_s))
+        self.expert = make_expert(scene, cfg, forget_after_s=cfg.label_memory_s)
         self.rng = np.random.default_rng([job.seed, 0xDA66])  # reproducible per episode
         self.beta = cfg.beta
         self.label: np.ndarray | None = None
@@ -260,9 +267,8 @@ class DartDriver:
     """
 
     def __init__(self, scene, job: Job, cfg: CollectConfig):
-        from quard_sim.tasks.expert import Expert
         d = cfg.dart
-        self.expert = Expert(scene)
+        self.expert = make_expert(scene, cfg)
         self.rng = np.random.default_rng([job.seed, 0xDA27])  # reproducible per episode
         self.rho = math.exp(-1.0 / (cfg.policy_hz * d.correlation_s)) if d.correlation_s > 0 else 0.0
         self.sigma = np.asarray(d.noise, dtype=float)
@@ -493,6 +499,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
                     help="dart: multiply the drift's standard deviations (0 = the expert, delayed)")
     ap.add_argument("--dart-delay", type=int, default=d.dart.max_delay_ticks,
                     help="dart: each episode executes 0..N policy ticks late (0 = no delay)")
+    ap.add_argument("--watch-target", type=float, default=d.watch_target_deg, metavar="DEG",
+                    help="the expert walks crabwise facing its target while its path turns at most DEG "
+                         "from it (0 = it faces along its path; ExpertConfig.watch_target)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -511,7 +520,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
         ap.error(f"--dart-delay must be >= 0, got {a.dart_delay}")
     dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
-                   driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
+                   watch_target_deg=a.watch_target, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

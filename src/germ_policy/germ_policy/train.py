@@ -117,10 +117,14 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                                        gamma=cfg.gamma, image_size=model_cfg.image_size)
     if not cfg.data:
         raise SystemExit("train: give --data BAG_FOLDER (repeatable) or --synthetic-episodes N")
+    from .data.dataset import EpisodeDataset, split_root
     for d in cfg.data:
-        if not Path(d).is_dir():
-            raise SystemExit(f"train: --data {d} is not a folder")
-    from .data.dataset import EpisodeDataset
+        try:
+            folder, _ = split_root(d)
+        except ValueError as exc:
+            raise SystemExit(f"train: --data {exc}") from None
+        if not folder.is_dir():
+            raise SystemExit(f"train: --data {d}: {folder} is not a folder")
     h, w = model_cfg.image_size
     return EpisodeDataset(cfg.data, history=model_cfg.history, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
@@ -559,7 +563,8 @@ _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_wei
 def parse_args(argv: list[str] | None) -> TrainConfig:
     d = TrainConfig()
     p = argparse.ArgumentParser(prog="germ train", description="Train GeRM or a baseline from episode bags.")
-    p.add_argument("--data", action="append", default=[], help="bag folder (repeatable)")
+    p.add_argument("--data", action="append", default=[], metavar="FOLDER[@FAMILY,...]",
+                   help="bag folder (repeatable); @go_to,stop keeps only those task families of it")
     p.add_argument("--synthetic-episodes", type=int, default=0, help="train on N synthetic toy episodes instead")
     p.add_argument("--demo-ratio", type=float, default=d.demo_ratio,
                    help="fraction of demo samples per batch (paper 0.7569); negative = as stored")

@@ -229,3 +229,17 @@ def test_dart_options_scale_the_drift_and_set_the_delay():
     for bad in (["--dart-delay", "-1"], ["--dart-scale", "nan"]):
         with pytest.raises(SystemExit):
             parse_args(["--driver", "dart", *bad])
+
+
+def test_watch_target_reaches_every_expert_of_a_collection(tmp_path):
+    import math
+    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
+    from quard_sim.tasks.scenes import make_scene
+
+    cfg = parse_args(["--watch-target", "80", "--out", str(tmp_path)])
+    assert cfg.check().watch_target_deg == 80 and parse_args([]).watch_target_deg == 0
+    scene, job = make_scene("go_avoid", 5), Job(0, "go_avoid", 5)
+    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
+        assert driver(scene, job, cfg).expert.cfg.watch_target == pytest.approx(math.radians(80))
+    with pytest.raises(ValueError, match="walk backwards"):
+        replace(cfg, watch_target_deg=120).check()

@@ -11,7 +11,8 @@ import torch
 from germ_policy import action_tokenizer
 from germ_policy.data import episode_bag as eb
 from germ_policy.data.dataset import (
-    INDEX_FILE, EpisodeDataset, collate, index_bags, keyframes, mc_returns, mix_sampler, step_frame_windows)
+    INDEX_FILE, EpisodeDataset, collate, index_bags, keyframes, mc_returns, mix_sampler, split_root,
+    step_frame_windows)
 
 from episode_fixtures import episode_stream, write_episode
 
@@ -198,3 +199,16 @@ def test_expert_labels_missing_for_some_commands_is_a_bad_bag(tmp_path):
     ds = EpisodeDataset(tmp_path, progress=False)
     assert len(ds) == 10 and [name for name, _ in ds.skipped] == ["half_labelled"]
     assert "9 /expert_command labels for 10 commands" in ds.skipped[0][1]
+
+
+def test_a_root_can_name_the_families_to_take_from_it(folder, tmp_path_factory):
+    other = tmp_path_factory.mktemp("other")
+    write_episode(other, "demo_c", source="demo", family="go_through", seed=3)
+    ds = EpisodeDataset([f"{folder}@stop", other], progress=False)
+    assert sorted(e.name for e in ds.episodes) == ["auto_b", "demo_c"]        # go_to of folder left out
+    assert len(EpisodeDataset([f"{folder}@go_to, stop"], progress=False)) == 20
+    with pytest.raises(ValueError, match="unknown task families"):
+        EpisodeDataset([f"{folder}@go_anywhere"], progress=False)
+    assert split_root(folder) == (folder, None)
+    odd = tmp_path_factory.mktemp("a@b")                                      # a real name with an @
+    assert split_root(odd) == (odd, None)

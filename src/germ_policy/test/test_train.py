@@ -123,6 +123,10 @@ def test_cli_rejects_bad_options(tmp_path):
     from germ_policy.train import train
     with pytest.raises(SystemExit, match="not a folder"):
         train(parse_args(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "run")]))
+    with pytest.raises(SystemExit, match="unknown task families"):
+        train(parse_args(["--data", f"{tmp_path}@go_nowhere", "--out", str(tmp_path / "run")]))
+    with pytest.raises(SystemExit, match="missing is not a folder"):
+        train(parse_args(["--data", f"{tmp_path / 'missing'}@stop", "--out", str(tmp_path / "run")]))
 
 
 def test_step_batches_keep_the_demo_ratio_and_split_across_ranks():

@@ -187,3 +187,60 @@ def test_expert_with_a_memory_searches_again_for_a_target_long_out_of_view():
             assert late[I["vx"]] == late[I["vy"]] == 0.0
         else:
             assert late[I["wz"]] < 0 and expert.seen
+
+
+def _walking_out_of_view(states, cmds, scene) -> tuple[int, int]:
+    """(walking ticks after the target was first seen, of which with the target out of view)."""
+    from quard_sim.tasks.episode_trace import HALF_FOV
+    seen, walking, out = False, 0, 0
+    for st, c in zip(states, cmds):
+        in_view = abs(bearing(st, scene.target.xy)) <= HALF_FOV
+        seen |= in_view
+        if seen and math.hypot(c[I["vx"]], c[I["vy"]]) > 0.1:
+            walking, out = walking + 1, out + (not in_view)
+    return walking, out
+
+
+def test_watching_expert_keeps_the_target_in_view_around_obstacles():
+    """watch_target: the expert walks its path crabwise facing the target, so the frames show what
+    it walks to; facing along the path it had the target out of view on ~half its walking ticks."""
+    totals = {0: [0, 0], 80: [0, 0]}
+    for seed in range(8):
+        scene = scene_with("go_avoid", seed, speed="quickly", gait="trotting")
+        for deg in (0, 80):
+            world, expert, check = KinematicWorld(scene), Expert(scene, ExpertConfig(watch_target=math.radians(deg))), TaskCheck(scene)
+            cmds, states = [], []
+            for _ in range(300):
+                st = world.task_state()
+                cmd = expert.act(st)
+                st.terminate = bool(cmd[I["terminate"]] > 0.5)
+                out = check.update(st)
+                cmds.append(cmd), states.append(st)
+                if out.done:
+                    break
+                world.step(cmd, 0.2)
+            assert out.status == Status.SUCCESS, (seed, deg, out.detail)
+            w, o = _walking_out_of_view(states, cmds, scene)
+            totals[deg][0] += w
+            totals[deg][1] += o
+            if deg:
+                c = np.array(cmds)
+                assert (c[:, I["vx"]] >= -1e-9).all()                     # never walks backwards
+                assert (np.abs(c[:, I["vy"]]) <= cs.HIGH[I["vy"]] + 1e-9).all()
+    assert totals[0][1] / totals[0][0] > 0.25                                # the old expert: often out of view
+    assert totals[80][1] / totals[80][0] < 0.02
+
+
+def test_watching_expert_walks_sideways_at_most_as_fast_as_the_legs_allow():
+    scene = scene_with("go_avoid", 3, speed="quickly", gait="trotting")
+    expert = Expert(scene, ExpertConfig(watch_target=math.radians(80)))
+    st = KinematicWorld(scene).task_state()
+    # Target straight ahead, path 70 deg to the left: mostly sideways.
+    d = np.array([math.cos(st.yaw + math.radians(70)), math.sin(st.yaw + math.radians(70))])
+    vx_w, vy_w, _ = expert._crab(st, d, 1.0, 0.0)
+    c, s = math.cos(st.yaw), math.sin(st.yaw)
+    vx_b, vy_b = c * vx_w + s * vy_w, -s * vx_w + c * vy_w
+    assert vy_b == pytest.approx(cs.HIGH[I["vy"]]) and vx_b > 0
+    assert math.degrees(math.atan2(vy_b, vx_b)) == pytest.approx(70)       # the direction is kept
+    vx_w, vy_w, _ = expert._crab(st, -d, 1.0, 0.0)                          # path behind: turn first
+    assert vx_w == vy_w == 0.0

@@ -33,6 +33,9 @@ expert's, who succeeds from them (DAgger's relabelling).  The reward of the
 executed commands does not belong to the labels, so it is not used; set
 ``expert_labels=False`` to train on what was executed, with its real reward.
 
+A root may name the families to take from it: ``bags/demo@go_to,stop`` (``split_root``),
+e.g. to leave out the families of a folder recorded with an older expert.
+
 ``sample_weights`` (the trainer's) and ``mix_sampler`` draw demos and sub-optimal
 samples at a fixed ratio (the paper: 75.69 % / 24.31 %); ``sample_weights`` can also
 give every task family an equal share (``train --balance-families``).
@@ -57,6 +60,7 @@ from germ_policy.data import grounding_labels
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
 from quard_sim.tasks.episode_trace import turning_on_the_spot
+from quard_sim.tasks.vocabulary import FAMILIES
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +121,21 @@ class BagEntry:
     @property
     def episode(self) -> EpisodeMeta:
         return EpisodeMeta(**self.meta)
+
+
+def split_root(root: str | Path) -> tuple[Path, tuple[str, ...] | None]:
+    """``FOLDER@fam1,fam2`` -> (FOLDER, (fam1, fam2)); a plain folder -> (folder, None).
+
+    An existing path is taken as it is, even if its name holds an ``@``."""
+    text = str(root)
+    if "@" not in text or Path(text).exists():
+        return Path(text), None
+    folder, _, fams = text.rpartition("@")
+    families = tuple(f.strip() for f in fams.split(",") if f.strip())
+    bad = [f for f in families if f not in FAMILIES]
+    if bad or not families:
+        raise ValueError(f"{text}: unknown task families {bad} after '@'; choose from {', '.join(FAMILIES)}")
+    return Path(folder), families
 
 
 def _fingerprint(bag: Path) -> list:
@@ -242,7 +261,13 @@ class EpisodeDataset(Dataset):
 
     def __init__(self, roots: str | Path | Iterable[str | Path], config: DataConfig | None = None, **overrides: Any):
         self.cfg = replace(config or DataConfig(), **overrides).check()
-        entries = index_bags(roots, progress=self.cfg.progress)
+        if isinstance(roots, (str, Path)):
+            roots = [roots]
+        entries = []
+        for root in roots:
+            folder, families = split_root(root)
+            entries += [e for e in index_bags(folder, progress=self.cfg.progress)
+                        if families is None or not e.ok or e.meta.get("family") in families]
         self.skipped: list[tuple[str, str]] = [(e.name, e.error) for e in entries if not e.ok]
         for name, why in self.skipped:
             log.warning("skipping bag %s: %s", name, why)

@@ -22,6 +22,9 @@ the target is in the image history and the privileged behaviour below follows.  
 ``forget_after_s`` (DAgger labels) a target out of view for longer than the policy's
 image memory is searched for again.
 
+With ``watch_target`` the expert walks its go_to / go_avoid / go_through paths crabwise,
+facing the target, so that what it walks towards stays in the camera's view.
+
 Speed word -> cruise speed and turn rate (vocabulary.SPEED_WORDS / TURN_RATES);
 gait word -> theta1..3 (command_space.GAITS).  terminate = 1 once the
 family's success check (the expert keeps its own copy) says the task is done.
@@ -38,7 +41,7 @@ from quard_sim.robot_model import ModelConfig
 from quard_sim.tasks import vocabulary as V
 from quard_sim.tasks.path_planner import Circle, GridPlanner, PlannerConfig, Rect
 from quard_sim.tasks.scenes import Scene, SceneObject
-from quard_sim.tasks.success import SuccessConfig, TaskCheck, TaskState, bearing, surface_dist
+from quard_sim.tasks.success import SuccessConfig, TaskCheck, TaskState, bearing, surface_dist, wrap
 
 I = cs.INDEX
 
@@ -71,6 +74,14 @@ class ExpertConfig:
     # is knowledge no frame holds (59 % of the expert's turns in rt1's rollouts). 0: never.
     forget_after_s: float = 0.0
     camera_half_fov: float = ModelConfig().head_cam_half_view   # rad, the head camera's half view
+    # > 0: on its path the expert keeps facing the target and walks crabwise (sideways and
+    # forwards), whenever the path's direction is within this angle of the target's; 0: it
+    # faces along the path.  Facing along the path, the expert walks with the target out of
+    # the camera's view on 35-48 % of its walking ticks in go_avoid and go_through (around
+    # the obstacle, round to the tunnel's entrance; 1 % in go_to): the frames then show only
+    # floor flowing past, and a policy imitating them learnt to keep walking wherever it went
+    # (germ_dart2: 11 of its 22 go_through timeouts walked off and never turned back).
+    watch_target: float = 0.0       # rad
     standoff: float = 0.42          # m, goal distance from the target's surface (success reach: 0.65)
     goal_tol: float = 0.12          # m, close enough to the goal point: stop and face
     face_tol: float = math.radians(4)   # heading error at which the final turn stops
@@ -192,6 +203,9 @@ class Expert:
         remaining = float(np.linalg.norm(pts[-1] - best)) + sum(
             float(np.linalg.norm(pts[j + 1] - pts[j])) for j in range(best_seg + 1, len(pts) - 1))
         speed = min(self.v_max, max(self.cfg.min_speed, self.cfg.k_slow * remaining))
+        watch = bearing(s, self.scene.target.xy)
+        if self.cfg.watch_target > 0 and abs(wrap(err - watch)) <= self.cfg.watch_target:
+            return self._crab(s, p - pos, speed, watch)
         if abs(err) > self.cfg.turn_in_place:
             speed = 0.0
         else:
@@ -200,6 +214,22 @@ class Expert:
         w_cap = min(self.w_max, lat_acc / max(speed, 1e-6))
         wz = float(np.clip(self.cfg.k_yaw * err, -w_cap, w_cap))
         return speed * math.cos(s.yaw), speed * math.sin(s.yaw), wz
+
+    def _crab(self, s: TaskState, direction: np.ndarray, speed: float, watch: float) -> tuple[float, float, float]:
+        """Walk along world ``direction`` while turning to face the target (bearing ``watch``)."""
+        heading_off = wrap(math.atan2(direction[1], direction[0]) - s.yaw)
+        if abs(heading_off) > math.pi / 2:
+            speed = 0.0                      # not facing the target yet: never walk backwards
+        # The body's sideways speed is capped (command_space): slow down rather than let the
+        # clamp bend the walking direction towards the heading.
+        side = abs(math.sin(heading_off)) * speed
+        if side > cs.HIGH[I["vy"]]:
+            speed *= cs.HIGH[I["vy"]] / side
+        lat_acc = self.cfg.gait_lat_acc.get(self.spec.gait_name, self.cfg.max_lat_acc)
+        w_cap = min(self.w_max, lat_acc / max(speed, 1e-6))
+        wz = float(np.clip(self.cfg.k_yaw * watch, -w_cap, w_cap))
+        d = direction / max(float(np.linalg.norm(direction)), 1e-9)
+        return speed * d[0], speed * d[1], wz
 
     # ------------------------------------------------------------------ families
     def _go_to(self, s: TaskState) -> tuple[float, float, float]:
