@@ -205,23 +205,30 @@ def summarise(results: list[dict]) -> dict:
             "invalid_episodes": len(invalid)}
 
 
+WALKED_OFF_M = 2.0
+
+
 def failure_table(results: list[dict]) -> list[str]:
     """How the episodes ended, per family, with the in-process traces (episode_trace.py):
     a timeout that spent >= 80 % of its ticks turning on the spot counts as spinning (with the
-    target in view on ~21 % of its ticks, it turned past the target again and again)."""
+    target in view on ~21 % of its ticks, it turned past the target again and again); one that
+    ended more than ``WALKED_OFF_M`` further from the target than its closest approach walked
+    off (it kept walking once the target had left the view)."""
     traced = [r for r in results if r.get("trace") and r["status"] != "invalid"]
     if not traced:
         return []
     lines = ["", "## How episodes ended", "",
-             "| family | success | timeout | of which spinning | other failure | target in view | min distance (m) |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| family | success | timeout | of which spinning | of which walked off | other failure "
+             "| target in view | min distance (m) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for f in family_order(r["family"] for r in traced):
         rs = [r for r in traced if r["family"] == f]
         timeouts = [r for r in rs if r["status"] == "timeout"]
         spinning = sum(r["trace"]["spin_frac"] >= 0.8 for r in timeouts)
+        walked_off = sum(r["trace"]["final_dist_m"] - r["trace"]["min_dist_m"] > WALKED_OFF_M for r in timeouts)
         view = sum(r["trace"]["in_view_frac"] for r in rs) / len(rs)
         dist = sorted(r["trace"]["min_dist_m"] for r in rs)[len(rs) // 2]
-        lines.append(f"| {f} | {sum(r['success'] for r in rs)} | {len(timeouts)} | {spinning} | "
+        lines.append(f"| {f} | {sum(r['success'] for r in rs)} | {len(timeouts)} | {spinning} | {walked_off} | "
                      f"{sum(r['status'] == 'failure' for r in rs)} | {100 * view:.0f}% | {dist:.2f} |")
     lines += ["", "Target in view: mean share of ticks with the target inside the head camera's view; "
               "min distance: median over the episodes of the closest approach to the target's surface."]

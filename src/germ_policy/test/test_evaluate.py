@@ -53,6 +53,15 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
     assert len(list((tmp_path / "out" / "videos").glob("*.mp4"))) == 1
 
 
+def test_failure_table_tells_spinning_and_walking_off_apart():
+    def ep(status, spin, min_d, final_d, family="go_through"):
+        return {"family": family, "status": status, "success": status == "success",
+                "trace": {"spin_frac": spin, "in_view_frac": 0.2, "min_dist_m": min_d, "final_dist_m": final_d}}
+    rows = ev.failure_table([ep("timeout", 0.9, 0.5, 0.7), ep("timeout", 0.1, 1.0, 9.0),
+                             ep("timeout", 0.1, 1.0, 2.5), ep("success", 0.3, -0.4, 0.3), ep("failure", 0.2, 0.1, 0.1)])
+    assert "| go_through | 1 | 3 | 1 | 1 | 1 | 20% | 0.50 |" in rows
+
+
 def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch):
     import torch
 
