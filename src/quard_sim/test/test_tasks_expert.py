@@ -17,9 +17,9 @@ from quard_sim.tasks.success import Status, TaskCheck, bearing
 I = cs.INDEX
 
 
-def rollout(scene, max_ticks=300):
-    """Expert in the kinematic world at 5 Hz; returns (outcome, commands, states)."""
-    world, expert, check = KinematicWorld(scene), Expert(scene), TaskCheck(scene)
+def rollout(scene, max_ticks=300, cfg=None):
+    """Expert (``cfg``: its ExpertConfig) in the kinematic world at 5 Hz; returns (outcome, commands, states)."""
+    world, expert, check = KinematicWorld(scene), Expert(scene, cfg), TaskCheck(scene)
     cmds, states = [], []
     for _ in range(max_ticks):
         st = world.task_state()
@@ -208,25 +208,14 @@ def test_watching_expert_keeps_the_target_in_view_around_obstacles():
     for seed in range(8):
         scene = scene_with("go_avoid", seed, speed="quickly", gait="trotting")
         for deg in (0, 80):
-            world, expert, check = KinematicWorld(scene), Expert(scene, ExpertConfig(watch_target=math.radians(deg))), TaskCheck(scene)
-            cmds, states = [], []
-            for _ in range(300):
-                st = world.task_state()
-                cmd = expert.act(st)
-                st.terminate = bool(cmd[I["terminate"]] > 0.5)
-                out = check.update(st)
-                cmds.append(cmd), states.append(st)
-                if out.done:
-                    break
-                world.step(cmd, 0.2)
+            out, cmds, states = rollout(scene, cfg=ExpertConfig(watch_target=math.radians(deg)))
             assert out.status == Status.SUCCESS, (seed, deg, out.detail)
             w, o = _walking_out_of_view(states, cmds, scene)
             totals[deg][0] += w
             totals[deg][1] += o
             if deg:
-                c = np.array(cmds)
-                assert (c[:, I["vx"]] >= -1e-9).all()                     # never walks backwards
-                assert (np.abs(c[:, I["vy"]]) <= cs.HIGH[I["vy"]] + 1e-9).all()
+                assert (cmds[:, I["vx"]] >= -1e-9).all()                  # never walks backwards
+                assert (np.abs(cmds[:, I["vy"]]) <= cs.HIGH[I["vy"]] + 1e-9).all()
     assert totals[0][1] / totals[0][0] > 0.25                                # the old expert: often out of view
     assert totals[80][1] / totals[80][0] < 0.02
 
