@@ -79,8 +79,9 @@ class ExpertConfig:
     # faces along the path.  Facing along the path, the expert walks with the target out of
     # the camera's view on 35-48 % of its walking ticks in go_avoid and go_through (around
     # the obstacle, round to the tunnel's entrance; 1 % in go_to): the frames then show only
-    # floor flowing past, and a policy imitating them learnt to keep walking wherever it went
-    # (germ_dart2: 11 of its 22 go_through timeouts walked off and never turned back).
+    # floor flowing past, followed by more walking.  Off by default: a germ trained on the
+    # watching expert's go_avoid / go_through demos did worse (41 vs 46.5 %; the obstacle
+    # leaves the view when passed sideways; docs/results.md, thirteenth session).
     watch_target: float = 0.0       # rad
     standoff: float = 0.42          # m, goal distance from the target's surface (success reach: 0.65)
     goal_tol: float = 0.12          # m, close enough to the goal point: stop and face
