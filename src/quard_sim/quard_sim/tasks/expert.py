@@ -204,9 +204,10 @@ class Expert:
         remaining = float(np.linalg.norm(pts[-1] - best)) + sum(
             float(np.linalg.norm(pts[j + 1] - pts[j])) for j in range(best_seg + 1, len(pts) - 1))
         speed = min(self.v_max, max(self.cfg.min_speed, self.cfg.k_slow * remaining))
-        watch = bearing(s, self.scene.target.xy)
-        if self.cfg.watch_target > 0 and abs(wrap(err - watch)) <= self.cfg.watch_target:
-            return self._crab(s, p - pos, speed, watch)
+        if self.cfg.watch_target > 0:
+            watch = bearing(s, self.scene.target.xy)
+            if abs(wrap(err - watch)) <= self.cfg.watch_target:
+                return self._crab(s, p - pos, speed, watch)
         if abs(err) > self.cfg.turn_in_place:
             speed = 0.0
         else:
