@@ -47,6 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from germ_policy.data import episode_bag as eb
+from germ_policy.policy_runtime import FrameHistory
 from low_level_ctrl import command_space as cs
 
 DRIVERS = ("expert", "perturbed", "policy", "dagger", "dart")
@@ -222,13 +223,10 @@ class PolicyDriver:
         self.policy = PolicyDriver._loaded[cfg.policy]
         self.policy.reset()
         self.instruction = scene.instruction
-        self.frames = collections.deque(maxlen=self.policy.history)
+        self.frames = FrameHistory.of(self.policy)
 
     def act(self, state, frame: np.ndarray) -> np.ndarray:
-        self.frames.append(frame)
-        while len(self.frames) < self.frames.maxlen:  # episode start: repeat the first frame
-            self.frames.appendleft(self.frames[0])
-        _, cmd = self.policy.act(np.stack(self.frames), self.instruction)
+        _, cmd = self.policy.act(self.frames.push(frame), self.instruction)
         return cmd
 
 

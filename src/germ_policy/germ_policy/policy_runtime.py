@@ -10,14 +10,15 @@ evaluation, so both see the robot the same way:
 * ``decide(t)`` returns the 12-d command: a stand command when there is no
   instruction, no image, the newest image is older than ``stale_after``, or
   the episode has ended; otherwise the newest frame joins the history and
-  GeRM decodes greedily on the last ``history`` of them;
+  GeRM decodes greedily on ``history`` of them, ``history_stride`` ticks apart
+  (``FrameHistory``);
 * a decision with ``terminate = 1`` is the policy's claim that the task is done:
   from then on it stands with terminate set until the next instruction, rather
   than walking off again while the simulator takes its verdict.
 
 The history holds one frame per policy tick (5 Hz), not every 10 Hz camera
-frame: that is what the dataset's samples are (images[1:] = the state one
-step later), so training and run time see the same time span.  The first
+frame: that is what the dataset's samples are (step frames, ``history_stride``
+ticks apart), so training and run time see the same time span.  The first
 frame is repeated until the history is full, as in training.
 """
 from __future__ import annotations
@@ -59,6 +60,37 @@ def decode_image(width: int, height: int, encoding: str, step: int, data: bytes,
     return np.ascontiguousarray(img)
 
 
+class FrameHistory:
+    """The policy's image memory: one frame per policy tick, ``history`` of them ``stride``
+    ticks apart, newest last (the dataset's ``step_frame_windows``).  Before the episode has
+    that many ticks, its first frame stands in for the missing ones, as in training."""
+
+    def __init__(self, history: int, stride: int = 1):
+        if history < 1 or stride < 1:
+            raise ValueError(f"history and stride must be >= 1, got {history}, {stride}")
+        self.stride = stride
+        self._ticks: deque[np.ndarray] = deque(maxlen=(history - 1) * stride + 1)
+
+    def clear(self) -> None:
+        self._ticks.clear()
+
+    def __len__(self) -> int:
+        return len(self._ticks)
+
+    def push(self, frame: np.ndarray) -> np.ndarray:
+        """Add this tick's frame; the state to decide on, [history, H, W, 3] oldest first."""
+        if not self._ticks:
+            self._ticks.extend([frame] * self._ticks.maxlen)
+        else:
+            self._ticks.append(frame)
+        return np.stack(list(self._ticks)[::-1][::self.stride][::-1])
+
+    @classmethod
+    def of(cls, policy) -> "FrameHistory":
+        """The history a policy reads (``history``, and ``history_stride`` if it has one)."""
+        return cls(policy.history, getattr(policy, "history_stride", 1))
+
+
 @dataclass
 class RuntimeConfig:
     stale_after: float = 1.0        # s: older images make the robot stand
@@ -71,7 +103,7 @@ class PolicyRuntime:
         self.policy = policy
         self.cfg = cfg or RuntimeConfig()
         self.instruction = ""
-        self.frames: deque[np.ndarray] = deque(maxlen=policy.history)
+        self.frames = FrameHistory.of(policy)
         self.latest: np.ndarray | None = None
         self.last_image_time: float | None = None
         self.episode_over = False
@@ -123,11 +155,7 @@ class PolicyRuntime:
             self.last_reason = f"images stale ({t - self.last_image_time:.2f} s old)"
         else:
             self.last_reason = ""
-            if not self.frames:      # pad the history with the first frame, as in training
-                self.frames.extend([self.latest] * self.frames.maxlen)
-            else:
-                self.frames.append(self.latest)
-            _, vec = self.policy.act(np.stack(self.frames), self.instruction)
+            _, vec = self.policy.act(self.frames.push(self.latest), self.instruction)
             vec = cs.clamp(vec)
             self.terminated = bool(vec[cs.INDEX["terminate"]] >= 0.5)
             return vec

@@ -27,7 +27,7 @@ from low_level_ctrl import command_space as cs
 
 from . import action_tokenizer
 from .data.dataset import collate  # noqa: F401  (re-exported: the same batches as the bag reader)
-from .data.dataset import keyframes
+from .data.dataset import keyframes, mc_returns, step_frame_windows, transition_end
 
 COLOURS = {"red": (220, 40, 40), "blue": (40, 70, 220), "green": (40, 180, 60), "yellow": (230, 210, 40)}
 SHAPES = ("cube", "sphere")
@@ -73,10 +73,11 @@ class SyntheticEpisodeDataset(Dataset):
     """``num_episodes`` rendered toy episodes; every step of every episode is one item."""
 
     def __init__(self, num_episodes: int = 20, seed: int = 0, history: int = 6, gamma: float = 0.98,
-                 image_size: tuple[int, int] = (128, 128), demo_fraction: float = 0.6, max_steps: int = 30):
-        if num_episodes < 1 or history < 1:
-            raise ValueError("num_episodes and history must be >= 1")
-        self.history, self.gamma = history, gamma
+                 image_size: tuple[int, int] = (128, 128), demo_fraction: float = 0.6, max_steps: int = 30,
+                 history_stride: int = 1):
+        if num_episodes < 1 or history < 1 or history_stride < 1:
+            raise ValueError("num_episodes, history and history_stride must be >= 1")
+        self.history, self.stride, self.gamma = history, history_stride, gamma
         rng = np.random.default_rng(seed)
         self.frames: list[np.ndarray] = []        # per episode [T, H, W, 3]
         self.actions: list[np.ndarray] = []       # per episode [T, 12] bins
@@ -110,17 +111,11 @@ class SyntheticEpisodeDataset(Dataset):
                 ox, oy = o_dist * math.cos(o_bearing - wz * DT) - vx * DT, o_dist * math.sin(o_bearing - wz * DT)
                 o_dist, o_bearing = math.hypot(ox, oy), math.atan2(oy, ox)
             T = len(frames)
-            rewards = np.zeros(T, np.float32)
-            rewards[-1] = 1.0 if success else 0.0
-            mc = np.zeros(T, np.float32)
-            run = 0.0
-            for t in reversed(range(T)):
-                run = rewards[t] + gamma * run
-                mc[t] = run
+            mc = mc_returns(T, 1.0 if success else 0.0, gamma)
             self.frames.append(np.stack(frames))
             self.actions.append(np.stack(acts))
             self.keyframe.append(keyframes(action_tokenizer.decode(self.actions[-1])))
-            self.meta.append(dict(id=f"synthetic_{seed}_{e:04d}", demo=demo, rewards=rewards, mc=mc,
+            self.meta.append(dict(id=f"synthetic_{seed}_{e:04d}", demo=demo, mc=mc,
                                   instruction=f"Go to the {colour} {shape} {speed} with a {gait} gait."))
             self.index.extend((e, t) for t in range(T))
 
@@ -131,14 +126,14 @@ class SyntheticEpisodeDataset(Dataset):
         e, t = self.index[i]
         frames, meta = self.frames[e], self.meta[e]
         T = len(frames)
-        # history frames ending at t (repeat the first at the start), then frame t+1 (repeat last).
-        idx = [max(0, t - self.history + 1 + k) for k in range(self.history)] + [min(T - 1, t + 1)]
+        idx = step_frame_windows(T, self.history, self.stride)[t]  # the episode bags' contract
+        reward, done = transition_end(t, T, meta["mc"][t], self.stride)
         return {
             "images": torch.from_numpy(frames[idx]),
             "instruction": meta["instruction"],
             "actions": torch.from_numpy(self.actions[e][t].copy()),
-            "reward": torch.tensor(meta["rewards"][t], dtype=torch.float32),
-            "done": torch.tensor(1.0 if t == T - 1 else 0.0, dtype=torch.float32),
+            "reward": torch.tensor(reward, dtype=torch.float32),
+            "done": torch.tensor(done, dtype=torch.float32),
             "mc_return": torch.tensor(meta["mc"][t], dtype=torch.float32),
             "is_demo": meta["demo"],
             "keyframe": bool(self.keyframe[e][t]),

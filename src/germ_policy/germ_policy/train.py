@@ -114,7 +114,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
             raise SystemExit("train: --balance-families needs episode bags (the synthetic toy data has no families)")
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
-                                       gamma=cfg.gamma, image_size=model_cfg.image_size)
+                                       gamma=cfg.gamma, image_size=model_cfg.image_size,
+                                       history_stride=model_cfg.history_stride)
     if not cfg.data:
         raise SystemExit("train: give --data BAG_FOLDER (repeatable) or --synthetic-episodes N")
     from .data.dataset import EpisodeDataset, split_root
@@ -126,7 +127,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
         if not folder.is_dir():
             raise SystemExit(f"train: --data {d}: {folder} is not a folder")
     h, w = model_cfg.image_size
-    return EpisodeDataset(cfg.data, history=model_cfg.history, gamma=cfg.gamma,
+    return EpisodeDataset(cfg.data, history=model_cfg.history, history_stride=model_cfg.history_stride,
+                          gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0)
 
@@ -231,8 +233,10 @@ class TrainingObjective(nn.Module):
                 t_logits, _ = self.target(t_tokens[:, :H], actions)
                 next_first = self.target.first_dim_logits(t_tokens[:, 1:])
             valid = self.model.valid_bins.to(logits.device)
+            # A transition spans history_stride ticks (the dataset's next state): discount them all.
+            gamma = self.cfg.gamma ** self.model.config.history_stride
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
-                                         self.cfg.gamma, self.cfg.mc_lower_bound, valid)
+                                         gamma, self.cfg.mc_lower_bound, valid)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights)
         metrics["aux_loss"] = aux.detach()
         loss = loss + self.cfg.aux_weight * aux
@@ -365,13 +369,17 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     blocks it unfreezes keep their (pretrained, checkpointed) weights and get a FiLM that
     starts as the identity, so the fine-tune starts from exactly the checkpoint's policy.
     It may also keep fewer history images: their tokens keep the position embeddings of the
-    checkpoint's most recent frames."""
+    checkpoint's most recent frames; and space them differently (history_stride): the same
+    weights then see frames further apart and learn to read them."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
-    if any(k not in ("frozen_blocks", "history") or ours[k] > theirs[k] for k in diff):
+    shrinkable = ("frozen_blocks", "history")
+    if any(k != "history_stride" and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
-                         " (only frozen_blocks and history may differ, and only downwards)")
+                         " (only history_stride, and frozen_blocks and history downwards, may differ)")
+    if "history_stride" in diff:
+        print(f"train: history images {ours['history_stride']} ticks apart instead of {theirs['history_stride']}")
     state = saved.state_dict()
     if "history" in diff:  # the checkpoint's pos_embed: its frames' tokens, then the action positions
         S = ours["tokens_per_image"]

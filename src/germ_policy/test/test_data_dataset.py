@@ -71,11 +71,32 @@ def test_images_next_is_the_state_at_t_plus_1(folder):
             assert torch.equal(a["images"][1:], b["images"][:-1])
 
 
+def test_a_strided_history_spaces_its_frames_and_spans_its_transition(folder):
+    """history_stride=3: state frames 3 ticks apart; the next state is 3 ticks later (the window
+    shifted by one frame); the transition that reaches the end gets the discounted reward."""
+    ds = EpisodeDataset(folder, progress=False, gamma=0.9, history=3, history_stride=3)
+    by_key = {(ds[i]["episode"], ds[i]["step"]): ds[i] for i in range(len(ds))}
+    s = by_key[("demo_a", 5)]
+    assert s["images"][:, 0, 0, 0].tolist() == [0, 4, 10, 16]          # steps 0 (clamped), 2, 5; then 8
+    assert torch.equal(s["images"][1:], by_key[("demo_a", 8)]["images"][:-1])
+    for t in range(10):
+        r, d = by_key[("demo_a", t)]["reward"].item(), by_key[("demo_a", t)]["done"].item()
+        if t < 7:   # steps 7, 8, 9 end within their 3-tick transition
+            assert (r, d) == (0.0, 0.0), t
+        else:
+            assert d == 1.0 and r == pytest.approx(0.9 ** (9 - t)), t
+    assert [by_key[("auto_b", t)]["reward"].item() for t in (7, 8, 9)] == [0.0, 0.0, 0.0]  # failure: 0
+    with pytest.raises(ValueError, match="history_stride"):
+        EpisodeDataset(folder, progress=False, history_stride=0)
+
+
 def test_helpers():
     assert mc_returns(3, 1.0, 0.5).tolist() == [0.25, 0.5, 1.0]
     assert mc_returns(2, 0.0, 0.5).tolist() == [0.0, 0.0]
     w = step_frame_windows(4, 3)
     assert w.tolist() == [[0, 0, 0, 1], [0, 0, 1, 2], [0, 1, 2, 3], [1, 2, 3, 3]]
+    assert step_frame_windows(6, 3, 2).tolist() == [[0, 0, 0, 2], [0, 0, 1, 3], [0, 0, 2, 4],
+                                                    [0, 1, 3, 5], [0, 2, 4, 5], [1, 3, 5, 5]]
 
 
 def test_collate_stacks_tensors_and_lists_strings(folder):

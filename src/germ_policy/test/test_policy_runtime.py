@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from germ_policy.policy_runtime import ImageError, PolicyRuntime, RuntimeConfig, decode_image
+from germ_policy.policy_runtime import FrameHistory, ImageError, PolicyRuntime, RuntimeConfig, decode_image
 from low_level_ctrl import command_space as cs
 
 
@@ -75,6 +75,23 @@ def test_history_holds_one_frame_per_decision_oldest_first():
     assert [int(im[0, 0, 0]) for im in pol.calls[-1][0]] == [3, 5, 7]
 
 
+def test_a_strided_history_decides_on_frames_stride_ticks_apart():
+    """history_stride=2 (as the dataset's windows): ticks t-4, t-2, t; the first frame pads."""
+    pol = RecordingPolicy()
+    pol.history_stride = 2
+    rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
+    rt.set_instruction("a")
+    for tick in range(7):
+        rt.add_frame(frame(tick + 1), 0.2 * tick)
+        rt.decide(0.2 * tick)
+    seen = [[int(im[0, 0, 0]) for im in call[0]] for call in pol.calls]
+    assert seen[0] == [1, 1, 1] and seen[2] == [1, 1, 3] and seen[3] == [1, 2, 4] and seen[6] == [3, 5, 7]
+    h = FrameHistory(3, 2)
+    assert len(h) == 0 and h.push(frame(1)).shape == (3, 8, 8, 3) and len(h) == 5
+    with pytest.raises(ValueError, match="stride"):
+        FrameHistory(3, 0)
+
+
 def test_a_new_instruction_clears_the_history():
     pol = RecordingPolicy()
     rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
@@ -109,7 +126,7 @@ def test_a_malformed_image_is_refused_and_keeps_the_history():
     assert rt.last_image_time == 0.0 and int(rt.latest[0, 0, 0]) == 5
     assert rt.add_image(16, 16, "rgb8", 48, bytes(16 * 48), 0.2) is None   # wrong size: resized
     rt.decide(0.2)
-    assert rt.frames[-1].shape == (8, 8, 3) and pol.calls[-1][0].shape == (3, 8, 8, 3)
+    assert pol.calls[-1][0].shape == (3, 8, 8, 3)
 
 
 def test_terminate_is_a_claim_it_stands_until_the_next_instruction():

@@ -205,6 +205,20 @@ def test_keyframe_weight_weighs_the_flagged_steps():
             loss(weighted, None)
 
 
+def test_a_strided_history_discounts_its_transition_once_per_tick(monkeypatch):
+    """history_stride=s: the next state is s ticks later, so the bootstrap is discounted by gamma^s."""
+    import germ_policy.train as train
+    gammas, real = [], train.q_learning_targets
+    monkeypatch.setattr(train, "q_learning_targets", lambda *a: gammas.append(a[5]) or real(*a))
+    zeros = torch.zeros(2)
+    for stride in (1, 3):
+        model = GermModel(small_config("germ_no_moe", history_stride=stride, cache_frozen_features=False))
+        images, text, actions = random_batch(model.config)
+        with torch.no_grad():
+            TrainingObjective(model, TrainConfig(gamma=0.9))(images, text, actions, zeros, zeros, zeros)
+    assert gammas == pytest.approx([0.9, 0.9 ** 3])
+
+
 def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_path):
     """--init CKPT --set frozen_blocks=N (fewer than CKPT's): the checkpoint's FiLMs move to their
     blocks, the newly trainable blocks get identity FiLMs, and the encoder computes what it did."""
@@ -235,7 +249,7 @@ def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_pa
     with pytest.raises(SystemExit, match="--frozen-cache .*frozen=15.*another file"):  # ...is refused, clearly
         warm_frozen_cache(fewer, SimpleNamespace(episodes=[], episode_frames=None), False,
                           str(tmp_path / "fb15.safetensors"))
-    with pytest.raises(SystemExit, match="only frozen_blocks and history may differ"):  # re-freezing is refused
+    with pytest.raises(SystemExit, match="frozen_blocks and history downwards"):  # re-freezing is refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(GermModel(small_config("rt1", frozen_blocks=16, **no_cache)),
                                                                 TrainConfig()))
 
@@ -257,9 +271,13 @@ def test_init_may_keep_fewer_history_images(tmp_path):
     images, text, actions = random_batch(dst.config, frames=2)
     with torch.no_grad():
         assert torch.isfinite(dst(dst.frame_tokens(images, text), actions)[0]).all()
-    with pytest.raises(SystemExit, match="only frozen_blocks and history may differ"):  # more history: refused
+    with pytest.raises(SystemExit, match="frozen_blocks and history downwards"):  # more history: refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(
             GermModel(small_config("rt1", history=7, cache_frozen_features=False)), TrainConfig()))
+    spaced = GermModel(small_config("rt1", history=6, history_stride=3, cache_frozen_features=False))
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(spaced, TrainConfig()))  # other spacing: same weights
+    for (name, a), b in zip(spaced.state_dict().items(), src.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
 
 
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):

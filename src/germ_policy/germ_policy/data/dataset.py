@@ -9,13 +9,15 @@ skipped; they never stop a training run.
 ``EpisodeDataset`` yields one sample per policy tick (one /high_level_command,
 5 Hz), following the contract shared with the trainer:
 
-    images      uint8 [history+1, H, W, 3]: frames of steps t-history+1 .. t, then t+1
-                (a step's frame = latest camera frame at or before its command;
-                the first frame repeats before the start, the last at the end)
+    images      uint8 [history+1, H, W, 3]: frames of steps t-(history-1)s .. t-s, t, then t+s,
+                s = history_stride (1: consecutive ticks); a step's frame = latest camera
+                frame at or before its command; the first frame repeats before the start,
+                the last at the end.  The last ``history`` frames are the state at t+s.
     instruction str
     actions     int64 [12]: the command of step t in 256 bins (action_tokenizer)
-    reward      float32: 1.0 on the last step of a successful episode, else 0.0
-    done        float32: 1.0 on the last step
+    reward      float32: the discounted episode reward gamma^(T-1-t) * R if the episode ends
+                within the transition (t >= T-s), else 0.0; with s = 1: R on the last step
+    done        float32: 1.0 if it ends there (t >= T-s)
     mc_return   float32: gamma^(T-1-t) * episode reward
     is_demo     bool: source == "demo"
     episode     str, step int
@@ -74,6 +76,8 @@ class DataConfig:
     """Everything that shapes the samples; the trainer passes its own values."""
 
     history: int = 6                 # frames of state (RT-1 / GeRM: 6), plus 1 next frame
+    history_stride: int = 1          # ticks between them; a transition then spans that many
+                                     # ticks (an n-step backup: the trainer discounts by gamma^s)
     gamma: float = 0.98              # discount of the Monte-Carlo return (trainer's gamma)
     image_size: int | None = None    # square resize with OpenCV (INTER_AREA); None = as recorded
     cache_episodes: int | None = 64  # decoded episodes kept per process (LRU); None = all
@@ -86,6 +90,8 @@ class DataConfig:
     def check(self) -> "DataConfig":
         if self.history < 1:
             raise ValueError(f"history must be >= 1, got {self.history}")
+        if self.history_stride < 1:
+            raise ValueError(f"history_stride must be >= 1, got {self.history_stride}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         if self.image_size is not None and self.image_size < 8:
@@ -233,12 +239,22 @@ def keyframes(commands: np.ndarray) -> np.ndarray:
     return np.concatenate([[False], spin[1:] != spin[:-1]]) & ~terminate
 
 
-def step_frame_windows(num_steps: int, history: int) -> np.ndarray:
-    """[T, history+1] step indices: t-history+1 .. t (clamped at 0), then min(t+1, T-1)."""
+def step_frame_windows(num_steps: int, history: int, stride: int = 1) -> np.ndarray:
+    """[T, history+1] step indices: t-(history-1)*stride .. t every ``stride`` (clamped at 0),
+    then min(t+stride, T-1).  With the next frame appended, the window shifted by one is the
+    state ``stride`` ticks later: one encoder pass gives both states of the transition."""
     t = np.arange(num_steps)[:, None]
-    past = np.clip(t + np.arange(-history + 1, 1)[None, :], 0, None)
-    nxt = np.minimum(t + 1, num_steps - 1)
+    past = np.clip(t + stride * np.arange(-history + 1, 1)[None, :], 0, None)
+    nxt = np.minimum(t + stride, num_steps - 1)
     return np.concatenate([past, nxt], axis=1)
+
+
+def transition_end(t: int, num_steps: int, mc_return: float, stride: int = 1) -> tuple[float, float]:
+    """(reward, done) of the ``stride``-tick transition from step t.  The only reward is the
+    episode's, on its last step: within the transition it is worth its discounted return,
+    which is then the whole target; otherwise the target bootstraps from step t+stride."""
+    done = t >= num_steps - stride
+    return (float(mc_return) if done else 0.0), (1.0 if done else 0.0)
 
 
 @dataclass
@@ -369,14 +385,14 @@ class EpisodeDataset(Dataset):
     def _sample(self, ep: int, t: int) -> dict[str, Any]:
         entry, dec = self.episodes[ep], self._decode(ep)
         T = len(dec.actions)
-        window = step_frame_windows(T, self.cfg.history)[t]
-        last = t == T - 1
+        window = step_frame_windows(T, self.cfg.history, self.cfg.history_stride)[t]
+        reward, done = transition_end(t, T, dec.mc_return[t], self.cfg.history_stride)
         sample = {
             "images": torch.from_numpy(np.ascontiguousarray(dec.step_frames[window])),
             "instruction": entry.meta.get("instruction", ""),
             "actions": torch.from_numpy(dec.actions[t].copy()),
-            "reward": torch.tensor(dec.reward if last else 0.0, dtype=torch.float32),
-            "done": torch.tensor(1.0 if last else 0.0, dtype=torch.float32),
+            "reward": torch.tensor(reward, dtype=torch.float32),
+            "done": torch.tensor(done, dtype=torch.float32),
             "mc_return": torch.tensor(dec.mc_return[t], dtype=torch.float32),
             "is_demo": self._is_demo(entry),
             "keyframe": bool(dec.keyframe[t]),

@@ -61,6 +61,7 @@ class GermConfig:
     freeze_bn: bool = True                    # keep BatchNorm statistics (small batches, exact DDP)
     drop_connect_rate: float = 0.0            # EfficientNet stochastic depth
     history: int = 6                          # images per state (oldest first)
+    history_stride: int = 1                   # policy ticks (5 Hz) between them: 3 spans 3 s, not 1 s
     tokens_per_image: int = 8                 # TokenLearner outputs per image
     token_learner_hidden: int = 64
     text_dim: int = 384                       # all-MiniLM-L6-v2 sentence embedding
@@ -87,8 +88,8 @@ class GermConfig:
         self.image_size = tuple(int(v) for v in self.image_size)
         if len(self.image_size) != 2 or min(self.image_size) < 32:
             raise ValueError(f"image_size must be (H, W) with both >= 32, got {self.image_size}")
-        if self.history < 1 or self.tokens_per_image < 1:
-            raise ValueError("history and tokens_per_image must be >= 1")
+        if self.history < 1 or self.tokens_per_image < 1 or self.history_stride < 1:
+            raise ValueError("history, history_stride and tokens_per_image must be >= 1")
         self.action_order = tuple(int(v) for v in self.action_order)
         if sorted(self.action_order) != list(range(self.action_dims)):
             raise ValueError(f"action_order must be a permutation of 0..{self.action_dims - 1}, "

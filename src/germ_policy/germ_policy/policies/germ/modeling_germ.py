@@ -321,6 +321,10 @@ class GermPolicy:
     def history(self) -> int:
         return self.model.config.history
 
+    @property
+    def history_stride(self) -> int:
+        return self.model.config.history_stride
+
     def reset(self) -> None:
         self._tokens.clear()
 
