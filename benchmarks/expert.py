@@ -71,6 +71,8 @@ def main() -> None:
     ap.add_argument("--watch-target", type=float, default=0.0, metavar="DEG",
                     help="ExpertConfig.watch_target in degrees (0 = face along the path)")
     a = ap.parse_args()
+    if not 0.0 <= a.watch_target <= 90.0:  # as germ collect: more would walk backwards
+        ap.error(f"--watch-target must be in [0, 90] degrees, got {a.watch_target}")
     expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
