@@ -31,21 +31,25 @@ from germ_policy.train import TrainConfig, train
 TURNING = 0.2   # rad/s: expert steps that count as turning
 
 
-def heldout_dataset(a):
+def heldout_dataset(a, policy: GermPolicy):
+    """The held-out samples as this policy reads them (its history length and spacing)."""
     if a.heldout:
         from germ_policy.data.dataset import EpisodeDataset
-        return EpisodeDataset(a.heldout, history=6)
+        return EpisodeDataset(a.heldout, history=policy.history, history_stride=policy.history_stride)
     from germ_policy.synthetic_dataset import SyntheticEpisodeDataset
-    return SyntheticEpisodeDataset(a.heldout_episodes, seed=1000, image_size=(128, 128))
+    return SyntheticEpisodeDataset(a.heldout_episodes, seed=1000, image_size=(128, 128), history=policy.history,
+                                   history_stride=policy.history_stride)
 
 
-def evaluate(run: Path, ds, text_encoder) -> tuple[np.ndarray, float, float]:
+def evaluate(run: Path, a, text_encoder) -> tuple[np.ndarray, float, float, int]:
     """Per dim, the fraction of held-out demo steps whose greedy bin is within +-2 of the
     expert's; how often terminate fires on a step where the expert did not (one such
     step ends a closed-loop episode, so this rate compounds over ~100 decisions); and on
     the steps where the expert turns (|wz| > TURNING), how often the model turns the same
-    way (0.5 = a coin flip: the turn direction has not been learnt from the images)."""
+    way (0.5 = a coin flip: the turn direction has not been learnt from the images); and the
+    number of held-out demo steps."""
     policy = GermPolicy.load(run, text_encoder=text_encoder)
+    ds = heldout_dataset(a, policy)
     demo = np.asarray(ds.is_demo_mask(), bool)
     hits, n, false_term, n_cont, same_turn, n_turn = np.zeros(cs.DIM), 0, 0, 0, 0, 0
     T, W = cs.INDEX["terminate"], cs.INDEX["wz"]
@@ -62,7 +66,7 @@ def evaluate(run: Path, ds, text_encoder) -> tuple[np.ndarray, float, float]:
         if abs(wz) > TURNING:
             n_turn += 1
             same_turn += int(np.sign(vec[W]) == np.sign(wz))
-    return hits / max(n, 1), false_term / max(n_cont, 1), same_turn / max(n_turn, 1)
+    return hits / max(n, 1), false_term / max(n_cont, 1), same_turn / max(n_turn, 1), n
 
 
 def main() -> None:
@@ -87,11 +91,10 @@ def main() -> None:
                               lr=1e-3, save_every=100, threads=a.threads,
                               resume=(run / "latest.json").exists())
             train(cfg)
-    ds = heldout_dataset(a)
     text = TextEncoder()
-    results = {m: evaluate(Path(a.out) / m, ds, text) for m in a.models}
+    results = {m: evaluate(Path(a.out) / m, a, text) for m in a.models}
     scores = {m: r[0] for m, r in results.items()}
-    print(f"\nheld-out expert steps: {int(np.asarray(ds.is_demo_mask()).sum())}; greedy bin within +-2 of the expert's")
+    print(f"\nheld-out expert steps: {results[a.models[0]][3]}; greedy bin within +-2 of the expert's")
     print(f"{'dim':<12}" + "".join(f"{m:>12}" for m in a.models))
     for d, name in enumerate(cs.FIELDS):
         print(f"{name:<12}" + "".join(f"{scores[m][d]:>12.3f}" for m in a.models))
