@@ -41,18 +41,21 @@ def heldout_dataset(a, policy: GermPolicy):
                                    history_stride=policy.history_stride)
 
 
-def evaluate(run: Path, a, text_encoder) -> tuple[np.ndarray, float, float, int]:
-    """Per dim, the fraction of held-out demo steps whose greedy bin is within +-2 of the
-    expert's; how often terminate fires on a step where the expert did not (one such
-    step ends a closed-loop episode, so this rate compounds over ~100 decisions); and on
-    the steps where the expert turns (|wz| > TURNING), how often the model turns the same
-    way (0.5 = a coin flip: the turn direction has not been learnt from the images); and the
-    number of held-out demo steps."""
+def evaluate(run: Path, a, text_encoder) -> dict:
+    """On the held-out demo steps: per dim, the fraction whose greedy bin is within +-2 of the
+    expert's (``match``); how often terminate fires on a step where the expert did not (one
+    such step ends a closed-loop episode, so this rate compounds over ~100 decisions); where
+    the expert turns (|wz| > TURNING), how often the model turns the same way, over all such
+    steps and split into the expert's left and right turns (0.5 = a coin flip: the direction
+    has not been learnt from the images; the search always turns left, so "left" is easy);
+    and where the expert steps sideways (|vy| > TURNING m/s, stop's interceptions), how
+    often the model steps the same way."""
     policy = GermPolicy.load(run, text_encoder=text_encoder)
     ds = heldout_dataset(a, policy)
     demo = np.asarray(ds.is_demo_mask(), bool)
-    hits, n, false_term, n_cont, same_turn, n_turn = np.zeros(cs.DIM), 0, 0, 0, 0, 0
-    T, W = cs.INDEX["terminate"], cs.INDEX["wz"]
+    hits, n, false_term, n_cont = np.zeros(cs.DIM), 0, 0, 0
+    same = {k: [0, 0] for k in ("turn", "turn_left", "turn_right", "sidestep")}   # [agree, steps]
+    T, W, VY = cs.INDEX["terminate"], cs.INDEX["wz"], cs.INDEX["vy"]
     for i in tqdm(np.flatnonzero(demo), desc=f"eval {run.name}", leave=False):
         item = ds[int(i)]
         bins, vec = policy.act(item["images"][:policy.history].numpy(), item["instruction"])
@@ -62,11 +65,13 @@ def evaluate(run: Path, a, text_encoder) -> tuple[np.ndarray, float, float, int]
         if expert[T] < 128:
             n_cont += 1
             false_term += int(vec[T] >= 0.5)
-        wz = action_tokenizer.decode(expert)[W]
-        if abs(wz) > TURNING:
-            n_turn += 1
-            same_turn += int(np.sign(vec[W]) == np.sign(wz))
-    return hits / max(n, 1), false_term / max(n_cont, 1), same_turn / max(n_turn, 1), n
+        ex = action_tokenizer.decode(expert)
+        for key, d in (("turn", W), ("turn_left" if ex[W] > 0 else "turn_right", W), ("sidestep", VY)):
+            if abs(ex[d]) > TURNING:
+                same[key][0] += int(np.sign(vec[d]) == np.sign(ex[d]))
+                same[key][1] += 1
+    return {"match": hits / max(n, 1), "false_terminate": false_term / max(n_cont, 1), "steps": n,
+            **{f"same_{k}": agree / steps if steps else float("nan") for k, (agree, steps) in same.items()}}
 
 
 def main() -> None:
@@ -93,20 +98,24 @@ def main() -> None:
             train(cfg)
     text = TextEncoder()
     results = {m: evaluate(Path(a.out) / m, a, text) for m in a.models}
-    scores = {m: r[0] for m, r in results.items()}
-    print(f"\nheld-out expert steps: {results[a.models[0]][3]}; greedy bin within +-2 of the expert's")
+    scores = {m: r["match"] for m, r in results.items()}
+    print(f"\nheld-out expert steps: {results[a.models[0]]['steps']}; greedy bin within +-2 of the expert's")
     print(f"{'dim':<12}" + "".join(f"{m:>12}" for m in a.models))
     for d, name in enumerate(cs.FIELDS):
         print(f"{name:<12}" + "".join(f"{scores[m][d]:>12.3f}" for m in a.models))
     print(f"{'mean':<12}" + "".join(f"{scores[m].mean():>12.3f}" for m in a.models))
-    print(f"{'false term.':<12}" + "".join(f"{results[m][1]:>12.3f}" for m in a.models)
-          + "   (terminate on steps where the expert continued)")
-    print(f"{'same turn':<12}" + "".join(f"{results[m][2]:>12.3f}" for m in a.models)
-          + f"   (turns the expert's way where it turns, |wz| > {TURNING} rad/s)")
+    notes = {"false_terminate": "terminate on steps where the expert continued",
+             "same_turn": f"turns the expert's way where it turns, |wz| > {TURNING} rad/s",
+             "same_turn_left": "... where the expert turns left (the search's way)",
+             "same_turn_right": "... where the expert turns right",
+             "same_sidestep": f"steps the expert's way where it steps sideways, |vy| > {TURNING} m/s"}
+    for key, note in notes.items():
+        print(f"{key.replace('same_', 'same ').replace('_', ' '):<16}"
+              + "".join(f"{results[m][key]:>8.3f}" for m in a.models) + f"   ({note})")
     fig = {f"{m}_match_{name}_frac": round(float(scores[m][d]), 4) for m in a.models for d, name in enumerate(cs.FIELDS)}
     fig.update({f"{m}_match_mean_frac": round(float(scores[m].mean()), 4) for m in a.models})
-    fig.update({f"{m}_false_terminate_frac": round(results[m][1], 4) for m in a.models})
-    fig.update({f"{m}_same_turn_frac": round(results[m][2], 4) for m in a.models})
+    fig.update({f"{m}_{key}_frac": None if np.isnan(results[m][key]) else round(results[m][key], 4)
+                for m in a.models for key in notes})   # None: no such expert step held out
     for m in a.models:  # what was evaluated, also with --eval-only
         meta = json.loads((resolve_checkpoint(Path(a.out) / m) / "config.json").read_text())
         fig[f"{m}_train_steps"] = int(meta.get("step", 0))
