@@ -261,8 +261,7 @@ def transition_end(t: int, num_steps: int, mc_return: float, stride: int = 1) ->
 class _Decoded:
     step_frames: np.ndarray   # [T, H, W, 3] uint8: one frame per step
     actions: np.ndarray       # [T, 12] int64 bins
-    mc_return: np.ndarray     # [T] float32
-    reward: float
+    mc_return: np.ndarray     # [T] float32 (the episode's reward, discounted to each step)
     keyframe: np.ndarray | None = None  # [T] bool, see the module docstring
     places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
 
@@ -361,7 +360,7 @@ class EpisodeDataset(Dataset):
                 raise BagError(f"{entry.name}: the index says it has expert labels, the bag has none")
             commands, reward = steps.expert_commands, 1.0
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
-                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma), reward=reward,
+                       mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
                        keyframe=keyframes(commands), places=places)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
