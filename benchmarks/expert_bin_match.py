@@ -35,10 +35,12 @@ def heldout_dataset(a, policy: GermPolicy):
     """The held-out samples as this policy reads them (its history length and spacing)."""
     if a.heldout:
         from germ_policy.data.dataset import EpisodeDataset
-        return EpisodeDataset(a.heldout, history=policy.history, history_stride=policy.history_stride)
+        return EpisodeDataset(a.heldout, history=policy.history, history_stride=policy.history_stride,
+                              history_ticks=policy.model.config.history_ticks)
     from germ_policy.synthetic_dataset import SyntheticEpisodeDataset
     return SyntheticEpisodeDataset(a.heldout_episodes, seed=1000, image_size=(128, 128), history=policy.history,
-                                   history_stride=policy.history_stride)
+                                   history_stride=policy.history_stride,
+                                   history_ticks=policy.model.config.history_ticks)
 
 
 def evaluate(run: Path, a, text_encoder) -> dict:

@@ -10,15 +10,15 @@ evaluation, so both see the robot the same way:
 * ``decide(t)`` returns the 12-d command: a stand command when there is no
   instruction, no image, the newest image is older than ``stale_after``, or
   the episode has ended; otherwise the newest frame joins the history and
-  GeRM decodes greedily on ``history`` of them, ``history_stride`` ticks apart
-  (``FrameHistory``);
+  GeRM decodes greedily on ``history`` of them, at the ticks its config names
+  (``history_stride`` apart, or ``history_ticks``; ``FrameHistory``);
 * a decision with ``terminate = 1`` is the policy's claim that the task is done:
   from then on it stands with terminate set until the next instruction, rather
   than walking off again while the simulator takes its verdict.
 
 The history holds one frame per policy tick (5 Hz), not every 10 Hz camera
-frame: that is what the dataset's samples are (step frames, ``history_stride``
-ticks apart), so training and run time see the same time span.  The first
+frame: that is what the dataset's samples are (step frames at the same tick
+offsets), so training and run time see the same time span.  The first
 frame is repeated until the history is full, as in training.
 """
 from __future__ import annotations
@@ -61,15 +61,16 @@ def decode_image(width: int, height: int, encoding: str, step: int, data: bytes,
 
 
 class FrameHistory:
-    """The policy's image memory: one frame per policy tick, ``history`` of them ``stride``
-    ticks apart, newest last (the dataset's ``step_frame_windows``).  Before the episode has
-    that many ticks, its first frame stands in for the missing ones, as in training."""
+    """The policy's image memory: one frame per policy tick; a state is the frames ``offsets``
+    ticks back (oldest first, the last 0), as the dataset's windows (``state_windows``).
+    Before the episode has that many ticks, its first frame stands in for the missing ones,
+    as in training."""
 
-    def __init__(self, history: int, stride: int = 1):
-        if history < 1 or stride < 1:
-            raise ValueError(f"history and stride must be >= 1, got {history}, {stride}")
-        self.stride = stride
-        self._ticks: deque[np.ndarray] = deque(maxlen=(history - 1) * stride + 1)
+    def __init__(self, offsets):
+        self.offsets = tuple(int(k) for k in offsets)
+        if not self.offsets or min(self.offsets) < 0:
+            raise ValueError(f"offsets must be ticks >= 0, got {list(self.offsets)}")
+        self._ticks: deque[np.ndarray] = deque(maxlen=max(self.offsets) + 1)
 
     def clear(self) -> None:
         self._ticks.clear()
@@ -83,12 +84,14 @@ class FrameHistory:
             self._ticks.extend([frame] * self._ticks.maxlen)
         else:
             self._ticks.append(frame)
-        return np.stack(list(self._ticks)[::-1][::self.stride][::-1])
+        newest = len(self._ticks) - 1
+        return np.stack([self._ticks[newest - k] for k in self.offsets])
 
     @classmethod
     def of(cls, policy) -> "FrameHistory":
-        """The history a policy reads (``history``, and ``history_stride`` if it has one)."""
-        return cls(policy.history, getattr(policy, "history_stride", 1))
+        """The history a policy reads: its ``history_offsets``, else ``history`` consecutive ticks."""
+        offsets = getattr(policy, "history_offsets", None)
+        return cls(offsets if offsets is not None else range(policy.history - 1, -1, -1))
 
 
 @dataclass

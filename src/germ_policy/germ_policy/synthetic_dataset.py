@@ -27,7 +27,8 @@ from low_level_ctrl import command_space as cs
 
 from . import action_tokenizer
 from .data.dataset import collate  # noqa: F401  (re-exported: the same batches as the bag reader)
-from .data.dataset import keyframes, mc_returns, step_frame_windows, transition_end
+from .data.dataset import keyframes, mc_returns, state_windows, transition_end
+from .policies.germ.configuration_germ import check_history_ticks
 
 COLOURS = {"red": (220, 40, 40), "blue": (40, 70, 220), "green": (40, 180, 60), "yellow": (230, 210, 40)}
 SHAPES = ("cube", "sphere")
@@ -74,10 +75,11 @@ class SyntheticEpisodeDataset(Dataset):
 
     def __init__(self, num_episodes: int = 20, seed: int = 0, history: int = 6, gamma: float = 0.98,
                  image_size: tuple[int, int] = (128, 128), demo_fraction: float = 0.6, max_steps: int = 30,
-                 history_stride: int = 1):
+                 history_stride: int = 1, history_ticks: tuple[int, ...] = ()):
         if num_episodes < 1 or history < 1 or history_stride < 1:
             raise ValueError("num_episodes, history and history_stride must be >= 1")
         self.history, self.stride, self.gamma = history, history_stride, gamma
+        self.ticks = check_history_ticks(history_ticks, history, history_stride)
         rng = np.random.default_rng(seed)
         self.frames: list[np.ndarray] = []        # per episode [T, H, W, 3]
         self.actions: list[np.ndarray] = []       # per episode [T, 12] bins
@@ -126,8 +128,9 @@ class SyntheticEpisodeDataset(Dataset):
         e, t = self.index[i]
         frames, meta = self.frames[e], self.meta[e]
         T = len(frames)
-        idx = step_frame_windows(T, self.history, self.stride)[t]  # the episode bags' contract
-        reward, done = transition_end(t, T, meta["mc"][t], self.stride)
+        windows, span = state_windows(T, self.history, self.stride, self.ticks)  # the bags' contract
+        idx = windows[t]
+        reward, done = transition_end(t, T, meta["mc"][t], span)
         return {
             "images": torch.from_numpy(frames[idx]),
             "instruction": meta["instruction"],

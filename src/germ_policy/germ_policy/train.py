@@ -5,8 +5,9 @@
 
 One step, read top to bottom in ``TrainingObjective.forward``:
   * Q models (germ, germ_no_moe): online net on s_t = images[:6] teacher-forced with the
-    dataset bins; EMA target net on all 7 images gives the TD targets (next dim on s_t,
-    first dim on s_{t+1} = images[1:]); Q-Transformer loss + MoE balancing loss.
+    dataset bins; EMA target net on all the sample's images gives the TD targets (next dim
+    on s_t, first dim on the next state = the last 6 images: images[1:] of 7, or images[6:]
+    of 12 with uneven history_ticks); Q-Transformer loss + MoE balancing loss.
   * imitation models (germ_no_rl, rt1): cross-entropy over bins + MoE balancing loss.
   * with ``--grounding-weight W`` (any model): + W x cross-entropy of a linear head that names
     the instructed target's place (out of view / left / centre / right) from each state
@@ -115,7 +116,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
                                        gamma=cfg.gamma, image_size=model_cfg.image_size,
-                                       history_stride=model_cfg.history_stride)
+                                       history_stride=model_cfg.history_stride,
+                                       history_ticks=model_cfg.history_ticks)
     if not cfg.data:
         raise SystemExit("train: give --data BAG_FOLDER (repeatable) or --synthetic-episodes N")
     from .data.dataset import EpisodeDataset, split_root
@@ -128,7 +130,7 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
             raise SystemExit(f"train: --data {d}: {folder} is not a folder")
     h, w = model_cfg.image_size
     return EpisodeDataset(cfg.data, history=model_cfg.history, history_stride=model_cfg.history_stride,
-                          gamma=cfg.gamma,
+                          history_ticks=model_cfg.history_ticks, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0)
 
@@ -231,10 +233,10 @@ class TrainingObjective(nn.Module):
                 self.target.eval()  # clean targets: no gate noise, no dropout
                 t_tokens = self.target.frame_tokens(images, text)                  # s_t and s_{t+1}
                 t_logits, _ = self.target(t_tokens[:, :H], actions)
-                next_first = self.target.first_dim_logits(t_tokens[:, 1:])
+                next_first = self.target.first_dim_logits(t_tokens[:, -H:])      # the last H frames
             valid = self.model.valid_bins.to(logits.device)
-            # A transition spans history_stride ticks (the dataset's next state): discount them all.
-            gamma = self.cfg.gamma ** self.model.config.history_stride
+            # A transition may span several ticks (the dataset's next state): discount them all.
+            gamma = self.cfg.gamma ** self.model.config.transition_ticks
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
                                          gamma, self.cfg.mc_lower_bound, valid)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights)
@@ -369,17 +371,19 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     blocks it unfreezes keep their (pretrained, checkpointed) weights and get a FiLM that
     starts as the identity, so the fine-tune starts from exactly the checkpoint's policy.
     It may also keep fewer history images: their tokens keep the position embeddings of the
-    checkpoint's most recent frames; and space them differently (history_stride): the same
+    checkpoint's most recent frames; and space them differently (history_stride, history_ticks): the same
     weights then see frames further apart and learn to read them."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
     shrinkable = ("frozen_blocks", "history")
-    if any(k != "history_stride" and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
+    spacing = ("history_stride", "history_ticks")
+    if any(k not in spacing and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
-                         " (only history_stride, and frozen_blocks and history downwards, may differ)")
-    if "history_stride" in diff:
-        print(f"train: history images {ours['history_stride']} ticks apart instead of {theirs['history_stride']}")
+                         " (only history_stride / history_ticks, and frozen_blocks and history downwards, may differ)")
+    if any(k in diff for k in spacing):
+        print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
+              f"{list(saved.config.history_offsets)}")
     state = saved.state_dict()
     if "history" in diff:  # the checkpoint's pos_embed: its frames' tokens, then the action positions
         S = ours["tokens_per_image"]

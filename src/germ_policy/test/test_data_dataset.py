@@ -90,6 +90,26 @@ def test_a_strided_history_spaces_its_frames_and_spans_its_transition(folder):
         EpisodeDataset(folder, progress=False, history_stride=0)
 
 
+def test_an_uneven_history_returns_the_next_state_as_its_own_window(folder):
+    """history_ticks (6, 2, 1, 0): frames t-6, t-2, t-1, t, then the same ticks from t+1 (the
+    window shifted by one frame would not be a state); the transition spans one tick."""
+    ds = EpisodeDataset(folder, progress=False, gamma=0.9, history=4, history_ticks=[6, 2, 1, 0])
+    by_key = {(ds[i]["episode"], ds[i]["step"]): ds[i] for i in range(len(ds))}
+    s = by_key[("demo_a", 7)]
+    assert s["images"].shape[0] == 8
+    assert s["images"][:, 0, 0, 0].tolist() == [2, 10, 12, 14, 4, 12, 14, 16]   # steps 1, 5, 6, 7; 2, 6, 7, 8
+    assert torch.equal(s["images"][4:], by_key[("demo_a", 8)]["images"][:4])
+    assert by_key[("demo_a", 0)]["images"][:, 0, 0, 0].tolist() == [0, 0, 0, 0, 0, 0, 0, 2]  # clamped at 0
+    for t in range(10):
+        r, d = by_key[("demo_a", t)]["reward"].item(), by_key[("demo_a", t)]["done"].item()
+        assert (r, d) == ((0.9 ** (9 - t), 1.0) if t == 9 else (0.0, 0.0)), t
+    for bad in ([2, 1], [3, 2, 2, 0], [4, 2, 1, 1]):
+        with pytest.raises(ValueError, match="history_ticks"):
+            EpisodeDataset(folder, progress=False, history=len(bad), history_ticks=bad)
+    with pytest.raises(ValueError, match="stride"):
+        EpisodeDataset(folder, progress=False, history=4, history_ticks=[6, 2, 1, 0], history_stride=2)
+
+
 def test_helpers():
     assert mc_returns(3, 1.0, 0.5).tolist() == [0.25, 0.5, 1.0]
     assert mc_returns(2, 0.0, 0.5).tolist() == [0.0, 0.0]

@@ -76,9 +76,10 @@ def test_history_holds_one_frame_per_decision_oldest_first():
 
 
 def test_a_strided_history_decides_on_frames_stride_ticks_apart():
-    """history_stride=2 (as the dataset's windows): ticks t-4, t-2, t; the first frame pads."""
+    """history_offsets (4, 2, 0), i.e. history_stride=2, as the dataset's windows: ticks t-4,
+    t-2, t; the first frame pads."""
     pol = RecordingPolicy()
-    pol.history_stride = 2
+    pol.history_offsets = (4, 2, 0)
     rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
     rt.set_instruction("a")
     for tick in range(7):
@@ -86,10 +87,26 @@ def test_a_strided_history_decides_on_frames_stride_ticks_apart():
         rt.decide(0.2 * tick)
     seen = [[int(im[0, 0, 0]) for im in call[0]] for call in pol.calls]
     assert seen[0] == [1, 1, 1] and seen[2] == [1, 1, 3] and seen[3] == [1, 2, 4] and seen[6] == [3, 5, 7]
-    h = FrameHistory(3, 2)
+    h = FrameHistory((4, 2, 0))
     assert len(h) == 0 and h.push(frame(1)).shape == (3, 8, 8, 3) and len(h) == 5
-    with pytest.raises(ValueError, match="stride"):
-        FrameHistory(3, 0)
+    with pytest.raises(ValueError, match="ticks"):
+        FrameHistory((2, -1))
+
+
+def test_an_uneven_history_matches_the_datasets_state_windows():
+    """history_ticks (5, 2, 1, 0): each decision sees the frames of the dataset's state window."""
+    from germ_policy.data.dataset import state_windows
+    ticks = (5, 2, 1, 0)
+    pol = RecordingPolicy()
+    pol.history_offsets = ticks
+    rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
+    rt.set_instruction("a")
+    for tick in range(9):
+        rt.add_frame(frame(tick), 0.2 * tick)
+        rt.decide(0.2 * tick)
+    windows, span = state_windows(9, len(ticks), ticks=ticks)
+    assert span == 1
+    assert [[int(im[0, 0, 0]) for im in call[0]] for call in pol.calls] == windows[:, :len(ticks)].tolist()
 
 
 def test_a_new_instruction_clears_the_history():

@@ -219,6 +219,28 @@ def test_a_strided_history_discounts_its_transition_once_per_tick(monkeypatch):
     assert gammas == pytest.approx([0.9, 0.9 ** 3])
 
 
+def test_an_uneven_history_bootstraps_from_its_own_next_window(monkeypatch):
+    """history_ticks: the sample holds 2 x history images, the next state is the last history of
+    them (not the window shifted by one) and one tick away (gamma^1)."""
+    import germ_policy.train as train
+    seen, real = [], train.q_learning_targets
+    monkeypatch.setattr(train, "q_learning_targets", lambda *a: seen.append(a) or real(*a))
+    model = GermModel(small_config("germ_no_moe", history=3, history_ticks=(4, 1, 0), cache_frozen_features=False))
+    images, text, actions = random_batch(model.config, frames=6)
+    zeros = torch.zeros(2)
+    objective = TrainingObjective(model, TrainConfig(gamma=0.9))
+    with torch.no_grad():
+        objective(images, text, actions, zeros, zeros, zeros)
+        target = objective.target.eval()
+        want = target.first_dim_logits(target.frame_tokens(images[:, 3:], text))
+        shifted = target.first_dim_logits(target.frame_tokens(images[:, 1:4], text))
+    torch.testing.assert_close(seen[0][1], want.float())
+    assert not torch.allclose(seen[0][1], shifted.float())
+    assert seen[0][5] == pytest.approx(0.9)
+    assert model.config.history_offsets == (4, 1, 0) and model.config.transition_ticks == 1
+    assert small_config("rt1", history=3, history_stride=2).history_offsets == (4, 2, 0)
+
+
 def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_path):
     """--init CKPT --set frozen_blocks=N (fewer than CKPT's): the checkpoint's FiLMs move to their
     blocks, the newly trainable blocks get identity FiLMs, and the encoder computes what it did."""
@@ -274,10 +296,11 @@ def test_init_may_keep_fewer_history_images(tmp_path):
     with pytest.raises(SystemExit, match="frozen_blocks and history downwards"):  # more history: refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(
             GermModel(small_config("rt1", history=7, cache_frozen_features=False)), TrainConfig()))
-    spaced = GermModel(small_config("rt1", history=6, history_stride=3, cache_frozen_features=False))
-    init_weights(str(tmp_path / "ckpt"), TrainingObjective(spaced, TrainConfig()))  # other spacing: same weights
-    for (name, a), b in zip(spaced.state_dict().items(), src.state_dict().values()):
-        torch.testing.assert_close(a, b, msg=name)
+    for spacing in (dict(history_stride=3), dict(history_ticks=(14, 8, 4, 2, 1, 0))):
+        spaced = GermModel(small_config("rt1", history=6, cache_frozen_features=False, **spacing))
+        init_weights(str(tmp_path / "ckpt"), TrainingObjective(spaced, TrainConfig()))  # other spacing: same weights
+        for (name, a), b in zip(spaced.state_dict().items(), src.state_dict().values()):
+            torch.testing.assert_close(a, b, msg=name)
 
 
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):

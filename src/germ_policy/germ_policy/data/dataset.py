@@ -13,6 +13,9 @@ skipped; they never stop a training run.
                 s = history_stride (1: consecutive ticks); a step's frame = latest camera
                 frame at or before its command; the first frame repeats before the start,
                 the last at the end.  The last ``history`` frames are the state at t+s.
+                With ``history_ticks`` (frames at t-k for each k, unevenly spaced):
+                [2*history, H, W, 3], the state at t then the state at t+1 (the
+                transition spans one tick, s = 1 below).
     instruction str
     actions     int64 [12]: the command of step t in 256 bins (action_tokenizer)
     reward      float32: the discounted episode reward gamma^(T-1-t) * R if the episode ends
@@ -59,6 +62,7 @@ from tqdm import tqdm
 
 from germ_policy import action_tokenizer
 from germ_policy.data import grounding_labels
+from germ_policy.policies.germ.configuration_germ import check_history_ticks
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
 from quard_sim.tasks.episode_trace import turning_on_the_spot
@@ -78,6 +82,7 @@ class DataConfig:
     history: int = 6                 # frames of state (RT-1 / GeRM: 6), plus 1 next frame
     history_stride: int = 1          # ticks between them; a transition then spans that many
                                      # ticks (an n-step backup: the trainer discounts by gamma^s)
+    history_ticks: tuple[int, ...] = ()  # instead: ticks back of each frame, oldest first, last 0
     gamma: float = 0.98              # discount of the Monte-Carlo return (trainer's gamma)
     image_size: int | None = None    # square resize with OpenCV (INTER_AREA); None = as recorded
     cache_episodes: int | None = 64  # decoded episodes kept per process (LRU); None = all
@@ -92,6 +97,7 @@ class DataConfig:
             raise ValueError(f"history must be >= 1, got {self.history}")
         if self.history_stride < 1:
             raise ValueError(f"history_stride must be >= 1, got {self.history_stride}")
+        self.history_ticks = check_history_ticks(self.history_ticks, self.history, self.history_stride)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         if self.image_size is not None and self.image_size < 8:
@@ -249,6 +255,20 @@ def step_frame_windows(num_steps: int, history: int, stride: int = 1) -> np.ndar
     return np.concatenate([past, nxt], axis=1)
 
 
+def state_windows(num_steps: int, history: int, stride: int = 1, ticks=()) -> tuple[np.ndarray, int]:
+    """Every step's frame window and the ticks its transition spans.  Without ``ticks``:
+    ``step_frame_windows`` (state, then one next frame), spanning ``stride`` ticks.  With
+    them: [T, 2*history], the frames t-k for each k in ``ticks`` then those of step t+1 (the
+    window shifted by one frame is no state when the spacing is uneven), spanning one tick.
+    Either way the first ``history`` are the state and the last ``history`` the next state."""
+    if not ticks:
+        return step_frame_windows(num_steps, history, stride), stride
+    t, k = np.arange(num_steps)[:, None], np.asarray(ticks)[None, :]
+    now = np.clip(t - k, 0, None)
+    nxt = np.clip(t + 1 - k, 0, num_steps - 1)
+    return np.concatenate([now, nxt], axis=1), 1
+
+
 def transition_end(t: int, num_steps: int, mc_return: float, stride: int = 1) -> tuple[float, float]:
     """(reward, done) of the ``stride``-tick transition from step t.  The only reward is the
     episode's, on its last step: within the transition it is worth its discounted return,
@@ -384,8 +404,9 @@ class EpisodeDataset(Dataset):
     def _sample(self, ep: int, t: int) -> dict[str, Any]:
         entry, dec = self.episodes[ep], self._decode(ep)
         T = len(dec.actions)
-        window = step_frame_windows(T, self.cfg.history, self.cfg.history_stride)[t]
-        reward, done = transition_end(t, T, dec.mc_return[t], self.cfg.history_stride)
+        windows, span = state_windows(T, self.cfg.history, self.cfg.history_stride, self.cfg.history_ticks)
+        window = windows[t]
+        reward, done = transition_end(t, T, dec.mc_return[t], span)
         sample = {
             "images": torch.from_numpy(np.ascontiguousarray(dec.step_frames[window])),
             "instruction": entry.meta.get("instruction", ""),
@@ -399,7 +420,7 @@ class EpisodeDataset(Dataset):
             "step": t,
         }
         if dec.places is not None:
-            sample["target_place"] = torch.from_numpy(dec.places[window[:-1]].copy())
+            sample["target_place"] = torch.from_numpy(dec.places[window[:self.cfg.history]].copy())
         return sample
 
 

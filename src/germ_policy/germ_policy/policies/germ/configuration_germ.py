@@ -62,6 +62,8 @@ class GermConfig:
     drop_connect_rate: float = 0.0            # EfficientNet stochastic depth
     history: int = 6                          # images per state (oldest first)
     history_stride: int = 1                   # policy ticks (5 Hz) between them: 3 spans 3 s, not 1 s
+    history_ticks: tuple[int, ...] = ()       # or uneven: ticks back of each image, oldest first,
+                                              # e.g. (14, 8, 4, 2, 1, 0): the recent past dense
     tokens_per_image: int = 8                 # TokenLearner outputs per image
     token_learner_hidden: int = 64
     text_dim: int = 384                       # all-MiniLM-L6-v2 sentence embedding
@@ -90,10 +92,21 @@ class GermConfig:
             raise ValueError(f"image_size must be (H, W) with both >= 32, got {self.image_size}")
         if self.history < 1 or self.tokens_per_image < 1 or self.history_stride < 1:
             raise ValueError("history, history_stride and tokens_per_image must be >= 1")
+        self.history_ticks = check_history_ticks(self.history_ticks, self.history, self.history_stride)
         self.action_order = tuple(int(v) for v in self.action_order)
         if sorted(self.action_order) != list(range(self.action_dims)):
             raise ValueError(f"action_order must be a permutation of 0..{self.action_dims - 1}, "
                              f"got {self.action_order}")
+
+    @property
+    def history_offsets(self) -> tuple[int, ...]:
+        """Ticks back of each history image, oldest first (the last is 0, the current one)."""
+        return self.history_ticks or tuple(range((self.history - 1) * self.history_stride, -1, -self.history_stride))
+
+    @property
+    def transition_ticks(self) -> int:
+        """Ticks between a training sample's state and its next state (data/dataset.py state_windows)."""
+        return 1 if self.history_ticks else self.history_stride
 
     @property
     def use_moe(self) -> bool:
@@ -118,6 +131,7 @@ class GermConfig:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
         d["action_order"] = list(self.action_order)
+        d["history_ticks"] = list(self.history_ticks)
         return d
 
     @classmethod
@@ -130,6 +144,17 @@ class GermConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
+
+
+def check_history_ticks(ticks, history: int, stride: int) -> tuple[int, ...]:
+    """``ticks`` as a tuple, or ValueError: empty, or ``history`` strictly decreasing values
+    ending at 0, and then no stride (they replace it)."""
+    ticks = tuple(int(k) for k in ticks)
+    if ticks and (len(ticks) != history or ticks[-1] != 0 or any(a <= b for a, b in zip(ticks, ticks[1:]))):
+        raise ValueError(f"history_ticks must be {history} strictly decreasing ticks ending at 0, got {list(ticks)}")
+    if ticks and stride != 1:
+        raise ValueError("history_ticks replaces history_stride: leave the stride at 1")
+    return ticks
 
 
 _PRESETS: dict[str, dict] = {

@@ -325,6 +325,11 @@ class GermPolicy:
     def history_stride(self) -> int:
         return self.model.config.history_stride
 
+    @property
+    def history_offsets(self) -> tuple[int, ...]:
+        """Ticks back of each history image, oldest first (policy_runtime.FrameHistory)."""
+        return self.model.config.history_offsets
+
     def reset(self) -> None:
         self._tokens.clear()
 
