@@ -62,9 +62,9 @@ from tqdm import tqdm
 
 from germ_policy import action_tokenizer
 from germ_policy.data import grounding_labels
-from germ_policy.policies.germ.configuration_germ import check_history_ticks
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
+from germ_policy.policies.germ.configuration_germ import check_history_ticks
 from quard_sim.tasks.episode_trace import turning_on_the_spot
 from quard_sim.tasks.vocabulary import FAMILIES
 
