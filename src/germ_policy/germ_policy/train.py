@@ -9,6 +9,8 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     on s_t, first dim on the next state = the last 6 images: images[1:] of 7, or images[6:]
     of 12 with uneven history_ticks); Q-Transformer loss + MoE balancing loss.
   * imitation models (germ_no_rl, rt1): cross-entropy over bins + MoE balancing loss.
+  * with ``--bc-weight W`` (Q models): + W x that cross-entropy over the Q-logits, on the
+    demonstrations of the batch only (a behaviour-cloning regulariser, as in TD3+BC).
   * with ``--grounding-weight W`` (any model): + W x cross-entropy of a linear head that names
     the instructed target's place (out of view / left / centre / right) from each state
     frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
@@ -53,7 +55,7 @@ from tqdm import tqdm
 from .data.dataset import sample_weights
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
 from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
-from .rl.imitation_loss import imitation_loss
+from .rl.imitation_loss import demo_cross_entropy, imitation_loss
 from .rl.q_learning_loss import q_learning_loss, q_learning_targets
 
 PAPER_DEMO_RATIO = 0.7569
@@ -92,6 +94,9 @@ class TrainConfig:
                                        # (0 = off); the policies did not learn which object is named
     keyframe_weight: float = 1.0       # loss weight of the steps that start or end a turn on the spot,
                                        # against the copycat problem (1 = off; data/dataset.py "keyframe")
+    bc_weight: float = 0.0             # Q models: + this x cross-entropy of the demonstrations' bins over
+                                       # the Q-logits (0 = off, the paper's objective): TD regression
+                                       # separates similar states' actions weakly (rl/imitation_loss.py)
     seed: int = 0
     log_every: int = 10
     save_every: int = 200
@@ -219,7 +224,8 @@ class TrainingObjective(nn.Module):
             c = model.config
             self.grounding_head = nn.Linear(c.tokens_per_image * c.d_model, len(PLACES))
 
-    def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None):
+    def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
+                is_demo=None):
         H = self.model.config.history
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
@@ -240,6 +246,12 @@ class TrainingObjective(nn.Module):
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
                                          gamma, self.cfg.mc_lower_bound, valid)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights)
+            if self.cfg.bc_weight > 0:
+                if is_demo is None:
+                    raise ValueError("bc_weight > 0 needs the is_demo flags of the batch")
+                bc = demo_cross_entropy(logits.float(), actions, is_demo, valid, weights)
+                metrics["bc_loss"] = bc.detach()
+                loss = loss + self.cfg.bc_weight * bc
         metrics["aux_loss"] = aux.detach()
         loss = loss + self.cfg.aux_weight * aux
         if grounding is not None:
@@ -329,7 +341,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "model", "preset", "model_overrides", "batch_size",
                 "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
-                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "seed", "init")
+                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
 def _jsonable(v):
@@ -532,7 +544,8 @@ def train(cfg: TrainConfig) -> Path:
         images, actions, reward, done, mc = args
         places = batch["target_place"].to(device) if "target_place" in batch else None
         with amp:
-            loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device))
+            loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device),
+                                batch["is_demo"].to(device))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
@@ -569,7 +582,7 @@ def train(cfg: TrainConfig) -> Path:
 # TrainConfig fields that are plain --options of the same name.
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints")
 _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
-                  "keyframe_weight", "grad_clip")
+                  "keyframe_weight", "bc_weight", "grad_clip")
 
 
 def parse_args(argv: list[str] | None) -> TrainConfig:
@@ -615,6 +628,10 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error("--demo-ratio must be <= 1")
     if a.steps < 1 or a.batch_size < 1:
         p.error("--steps and --batch-size must be >= 1")
+    if a.bc_weight < 0:
+        p.error("--bc-weight must be >= 0")
+    if a.bc_weight > 0 and a.model not in ("germ", "germ_no_moe"):
+        p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     try:
         GermConfig.from_preset(a.preset, a.model, **overrides)
     except (TypeError, ValueError) as exc:

@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import torch
 
-from germ_policy.rl.imitation_loss import imitation_loss
+from germ_policy.rl.imitation_loss import demo_cross_entropy, imitation_loss
 from germ_policy.rl.q_learning_loss import q_learning_loss, q_learning_targets
 
 torch.set_num_threads(1)
@@ -106,6 +106,36 @@ def test_imitation_loss_is_cross_entropy_of_the_data_bins():
     torch.testing.assert_close(loss, nll.sum(1).mean())
     perfect = torch.nn.functional.one_hot(actions, 256).float() * 50
     assert imitation_loss(perfect, actions)[1]["bin_accuracy"] == 1.0
+
+
+def test_demo_cross_entropy_imitates_demonstrations_only_over_valid_bins():
+    torch.manual_seed(0)
+    B, D, K = 3, 2, 8
+    logits, actions = torch.randn(B, D, K), torch.randint(0, K - 1, (B, D))
+    actions[:, 1] = 0                                        # dim 1 is a flag: bins 0 and K-1 only
+    valid = torch.ones(D, K, dtype=torch.bool)
+    valid[1, 1:-1] = False
+    demo = torch.tensor([True, False, True])
+    masked = logits.masked_fill(~valid, float("-inf"))
+    nll = -torch.log_softmax(masked, -1).gather(-1, actions[..., None]).squeeze(-1).sum(1)
+    torch.testing.assert_close(demo_cross_entropy(logits, actions, demo, valid), (nll[0] + nll[2]) / 2)
+    # the sub-optimal sample's logits do not matter; the invalid flag bins do not either
+    other = logits.clone()
+    other[1] += 10.0
+    other[:, 1, 1:-1] = 50.0
+    torch.testing.assert_close(demo_cross_entropy(other, actions, demo, valid), (nll[0] + nll[2]) / 2)
+    weights = torch.tensor([3.0, 1.0, 1.0])
+    torch.testing.assert_close(demo_cross_entropy(logits, actions, demo, valid, weights), (3 * nll[0] + nll[2]) / 4)
+    # no demonstration in the batch: zero, but still part of the graph
+    leaf = logits.clone().requires_grad_(True)
+    none = demo_cross_entropy(leaf, actions, torch.zeros(B, dtype=torch.bool), valid)
+    none.backward()
+    assert none.item() == 0.0 and torch.all(leaf.grad == 0)
+    # its gradient raises the demo bin against the others of the same state
+    leaf.grad = None
+    demo_cross_entropy(leaf, actions, demo, valid).backward()
+    g = leaf.grad[0, 0]
+    assert g[actions[0, 0]] < 0 and torch.all(torch.cat([g[:actions[0, 0]], g[actions[0, 0] + 1:]]) > 0)
 
 
 def test_sample_weights_weigh_the_batch_mean_of_both_losses():

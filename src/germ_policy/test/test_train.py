@@ -13,6 +13,7 @@ import torch
 from safetensors.torch import load_file
 
 from _germ_testing import SMALL, ddp_worker, random_batch, small_config
+from germ_policy import action_tokenizer
 from germ_policy.modules.text_encoder import TextEncoder
 from germ_policy.policies.germ.modeling_germ import GermModel
 from germ_policy.synthetic_dataset import SyntheticEpisodeDataset, collate
@@ -203,6 +204,32 @@ def test_keyframe_weight_weighs_the_flagged_steps():
         torch.testing.assert_close((first + second) / 2, base)   # (5a + b) / 6 + (a + 5b) / 6 = a + b
         with pytest.raises(ValueError, match="keyframe"):
             loss(weighted, None)
+
+
+def test_bc_weight_adds_the_demonstrations_cross_entropy_to_the_q_loss():
+    """--bc-weight W: Q loss + W x the demos' cross-entropy over the Q-logits; sub-optimal samples add none."""
+    torch.manual_seed(0)
+    model = GermModel(small_config("germ_no_moe", cache_frozen_features=False)).eval()
+    images, text, actions = random_batch(model.config)
+    actions[:, action_tokenizer.TERMINATE] = 0               # a flag: only its end bins are actions
+    zeros = torch.zeros(2)
+    plain = TrainingObjective(model, TrainConfig())
+    bc = TrainingObjective(model, TrainConfig(bc_weight=0.5))
+    bc.__dict__["target"] = plain.target                     # same target net: same TD targets
+    with torch.no_grad():
+        def run(objective, is_demo):
+            return objective(images, text, actions, zeros, zeros, zeros, None, None, is_demo)
+        base, _ = run(plain, None)
+        sub, m_sub = run(bc, torch.tensor([False, False]))
+        demo, m_demo = run(bc, torch.tensor([True, True]))
+        torch.testing.assert_close(sub, base)
+        assert m_sub["bc_loss"] == 0.0 and m_demo["bc_loss"] > 0.0
+        torch.testing.assert_close(demo, base + 0.5 * m_demo["bc_loss"])
+        with pytest.raises(ValueError, match="is_demo"):
+            run(bc, None)
+    with pytest.raises(SystemExit):
+        parse_args(["--model", "rt1", "--bc-weight", "0.1"])
+    assert parse_args(["--bc-weight", "0.1"]).bc_weight == 0.1
 
 
 def test_a_strided_history_discounts_its_transition_once_per_tick(monkeypatch):
