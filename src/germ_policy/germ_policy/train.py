@@ -628,14 +628,14 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error("--demo-ratio must be <= 1")
     if a.steps < 1 or a.batch_size < 1:
         p.error("--steps and --batch-size must be >= 1")
-    if a.bc_weight < 0:
-        p.error("--bc-weight must be >= 0")
-    if a.bc_weight > 0 and a.model not in ("germ", "germ_no_moe"):
-        p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     try:
-        GermConfig.from_preset(a.preset, a.model, **overrides)
+        model_cfg = GermConfig.from_preset(a.preset, a.model, **overrides)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
+    if a.bc_weight < 0:
+        p.error("--bc-weight must be >= 0")
+    if a.bc_weight > 0 and not model_cfg.use_q_learning:
+        p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     cfg = TrainConfig(
         data=a.data, synthetic_episodes=a.synthetic_episodes,
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,

@@ -28,7 +28,6 @@ def imitation_loss(logits: torch.Tensor, actions: torch.Tensor,
     return loss, {"ce_loss": loss.detach(), "bin_accuracy": acc.detach()}
 
 
-
 def demo_cross_entropy(logits: torch.Tensor, actions: torch.Tensor, is_demo: torch.Tensor,
                        valid: torch.Tensor | None = None,
                        weights: torch.Tensor | None = None) -> torch.Tensor:
