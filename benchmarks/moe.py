@@ -69,10 +69,12 @@ def bench_layers(rounds: int) -> dict:
             row(name, 1, "eval no_grad fwd", f"{width}_1tok", tm, td, 1.3)
             # The layer and its matmul floor in the same rounds, so that both see the same load.
             x = torch.randn(256, d)
-            experts_mm, dense_mm = matmuls_only(moe, dense, x)
-            tm, td, tfm, tfd = best_times([lambda: moe(x), lambda: dense(x), experts_mm, dense_mm], 1, rounds)
+            experts_mm, hot_mm, dense_mm = matmuls_only(moe, dense, x)
+            tm, td, tfm, thm, tfd = best_times([lambda: moe(x), lambda: dense(x), experts_mm, hot_mm, dense_mm],
+                                               1, rounds)
             row(name, 256, "eval no_grad fwd", f"{width}_256tok", tm, td, 1.1)
             row(name, 256, "matmuls only", f"{width}_256tok_matmuls", tfm, tfd)
+            row(name, 256, "matmuls, 1 expert", f"{width}_256tok_matmuls_one_expert", thm, tfd)
 
         moe.train(), dense.train()  # training: noisy gating, balancing loss, backward
 
@@ -88,7 +90,11 @@ def bench_layers(rounds: int) -> dict:
 def matmuls_only(moe: SparseMoE, dense: DenseFFN, x: torch.Tensor):
     """The floor under the dispatch: only the 2E expert matmuls on rows already grouped by
     expert, and the dense FFN's 2 matmuls (same multiply-adds).  What the whole layer costs
-    above this ratio is routing, gather, GELU and scatter."""
+    above this ratio is routing, gather, GELU and scatter.
+
+    Also the same grouped matmuls with every group using expert 0's weights (3.7 MB at the
+    paper's width, which stay in L2): the same GEMM shapes without the 4x weight bytes that
+    8 experts bring.  What the real experts cost above that is moving their weights."""
     r = moe.route(x, with_probs=False)
     order = r.experts.flatten().argsort(stable=True)
     counts = torch.bincount(r.experts.flatten(), minlength=moe.num_experts).tolist()
@@ -96,14 +102,19 @@ def matmuls_only(moe: SparseMoE, dense: DenseFFN, x: torch.Tensor):
     h, ys = xs.new_empty(xs.shape[0], moe.w1.shape[2]), torch.empty_like(xs)
     hd, yd = x.new_empty(x.shape[0], dense.fc1.out_features), torch.empty_like(x)
 
-    def experts_mm():
-        GroupedAddmm.apply(xs, moe.w1, moe.b1, counts, h)
-        GroupedAddmm.apply(h, moe.w2, moe.b2, counts, ys)
+    def experts_mm(w1=moe.w1, b1=moe.b1, w2=moe.w2, b2=moe.b2):
+        GroupedAddmm.apply(xs, w1, b1, counts, h)
+        GroupedAddmm.apply(h, w2, b2, counts, ys)
+
+    hot = [p[:1].expand_as(p) for p in (moe.w1, moe.b1, moe.w2, moe.b2)]  # views, no copies
+
+    def one_expert_mm():
+        experts_mm(*hot)
 
     def dense_mm():
         torch.addmm(dense.fc1.bias, x, dense.fc1.weight.T, out=hd)
         torch.addmm(dense.fc2.bias, hd, dense.fc2.weight.T, out=yd)
-    return experts_mm, dense_mm
+    return experts_mm, one_expert_mm, dense_mm
 
 
 def bench_training(steps: int, batch: int = 16, threads: int = 2) -> dict:
