@@ -384,15 +384,19 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     starts as the identity, so the fine-tune starts from exactly the checkpoint's policy.
     It may also keep fewer history images: their tokens keep the position embeddings of the
     checkpoint's most recent frames; and space them differently (history_stride, history_ticks): the same
-    weights then see frames further apart and learn to read them."""
+    weights then see frames further apart and learn to read them.  And it may add TokenLearner's
+    spatial position code (spatial_position), which starts at zero."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
     shrinkable = ("frozen_blocks", "history")
     spacing = ("history_stride", "history_ticks")
-    if any(k not in spacing and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
+    added = ("spatial_position",)   # off in the checkpoint, on here
+    if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
+           and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
-                         " (only history_stride / history_ticks, and frozen_blocks and history downwards, may differ)")
+                         " (only history_stride / history_ticks, frozen_blocks and history downwards,"
+                         " and spatial_position switched on may differ)")
     if any(k in diff for k in spacing):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
@@ -414,6 +418,9 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
             renamed[k] = v
         state = renamed
         print(f"train: {shift} more encoder blocks trainable than in {path}, their FiLM starting as identity")
+    if "spatial_position" in diff:
+        state["token_learner.position"] = objective.model.token_learner.position.detach().clone()  # zeros
+        print("train: TokenLearner's spatial position code added, starting at zero")
     objective.model.load_state_dict(state)
     if objective.target is not None:
         objective.target.load_state_dict(state)

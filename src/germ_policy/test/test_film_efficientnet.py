@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from germ_policy.modules.film_efficientnet import FiLMEfficientNet
@@ -33,3 +34,24 @@ def test_token_learner_makes_num_tokens_per_image():
     tl = TokenLearner(16, num_tokens=8)
     out = tl(torch.randn(3, 16, 4, 5))
     assert out.shape == (3, 8, 16)
+
+
+def test_token_learner_forgets_places_unless_given_a_position_code():
+    """Without the code, moving features to other places leaves the tokens as they were (an
+    object on the left looks like one on the right); with a trained code they differ, and a
+    fresh code (zero) changes nothing."""
+    torch.manual_seed(0)
+    fmap = torch.randn(2, 16, 4, 4)
+    mirrored = fmap.flip(-1)                             # left <-> right
+    plain = TokenLearner(16, num_tokens=8)
+    torch.testing.assert_close(plain(mirrored), plain(fmap))
+    coded = TokenLearner(16, num_tokens=8, grid=(4, 4))
+    coded.load_state_dict(plain.state_dict(), strict=False)
+    torch.testing.assert_close(coded(fmap), plain(fmap))  # starts as the layer without it
+    with torch.no_grad():
+        coded.position.normal_()
+    assert (coded(mirrored) - coded(fmap)).abs().max() > 0.1
+    coded(fmap).sum().backward()
+    assert coded.position.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match=r"built for a \(4, 4\) feature map"):
+        coded(torch.randn(1, 16, 5, 4))

@@ -330,6 +330,26 @@ def test_init_may_keep_fewer_history_images(tmp_path):
             torch.testing.assert_close(a, b, msg=name)
 
 
+def test_init_may_add_the_spatial_position_code_and_starts_from_the_same_policy(tmp_path):
+    """--init CKPT --set spatial_position=true on a checkpoint without it: every weight is the
+    checkpoint's, the new code starts at zero (same tokens) and is trained; the reverse is refused."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config("rt1", cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("rt1", spatial_position=True, cache_frozen_features=False))
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(dst, TrainConfig()))
+    assert dst.token_learner.position.requires_grad and dst.token_learner.position.abs().sum() == 0
+    images, text, _ = random_batch(dst.config, frames=2)
+    with torch.no_grad():
+        torch.testing.assert_close(dst.eval().frame_tokens(images, text), src.frame_tokens(images, text))
+    save_pretrained(dst, tmp_path / "coded")
+    with pytest.raises(SystemExit, match="spatial_position switched on"):
+        init_weights(str(tmp_path / "coded"), TrainingObjective(
+            GermModel(small_config("rt1", cache_frozen_features=False)), TrainConfig()))
+
+
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):
     """--grounding-weight: the target-place head learns from bag labels, is saved, and a resumed
     run restores it; without bags (synthetic data) it is a clear error."""

@@ -129,3 +129,13 @@ class FiLMEfficientNet(nn.Module):
 
     def forward(self, frames: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
         return self.forward_from_frozen(self.frozen_features(frames), text)
+
+    def feature_grid(self, text_dim: int) -> tuple[int, int]:
+        """(h, w) of the feature map at the encoder's resolution, from one blank frame (eval mode:
+        BatchNorm statistics untouched)."""
+        was_training = self.training
+        self.eval()
+        with torch.no_grad():
+            fmap = self(torch.zeros(1, *self.image_size, 3, dtype=torch.uint8), torch.zeros(1, text_dim))
+        self.train(was_training)
+        return tuple(fmap.shape[2:])

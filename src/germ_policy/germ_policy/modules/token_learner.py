@@ -3,6 +3,13 @@
 Each of the ``num_tokens`` outputs is a learnt spatial attention map (softmax
 over the h*w positions) applied to the features, so 8 tokens summarise an
 image whatever its resolution.
+
+The pooling forgets where things were: permuting the positions of the feature
+map leaves the tokens unchanged, so an object on the left and on the right of
+the image give the same tokens (the tiny preset's map is 4 x 4, and its tokens
+barely tell the turn direction).  With ``grid`` a learnt code per position is
+added to the features first, so each token also carries the place it attended
+to.  It starts at zero: the layer starts as the one without it.
 """
 from __future__ import annotations
 
@@ -13,12 +20,19 @@ from torch import nn
 class TokenLearner(nn.Module):
     """[N, C, h, w] -> [N, num_tokens, C]."""
 
-    def __init__(self, dim: int, num_tokens: int = 8, hidden: int = 64):
+    def __init__(self, dim: int, num_tokens: int = 8, hidden: int = 64, grid: tuple[int, int] | None = None):
         super().__init__()
         self.norm = nn.LayerNorm(dim)
         self.attn = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, num_tokens))
+        self.grid = tuple(grid) if grid else None
+        self.position = nn.Parameter(torch.zeros(self.grid[0] * self.grid[1], dim)) if self.grid else None
 
     def forward(self, fmap: torch.Tensor) -> torch.Tensor:
-        x = self.norm(fmap.flatten(2).transpose(1, 2))        # [N, hw, C]
+        x = fmap.flatten(2).transpose(1, 2)                   # [N, hw, C]
+        if self.position is not None:
+            if tuple(fmap.shape[2:]) != self.grid:
+                raise ValueError(f"TokenLearner was built for a {self.grid} feature map, got {tuple(fmap.shape[2:])}")
+            x = x + self.position
+        x = self.norm(x)
         weights = self.attn(x).softmax(dim=1)                  # [N, hw, S], sums to 1 over space
         return torch.einsum("nps,npc->nsc", weights, x)        # [N, S, C]

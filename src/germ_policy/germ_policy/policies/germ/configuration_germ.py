@@ -66,6 +66,8 @@ class GermConfig:
                                               # e.g. (14, 8, 4, 2, 1, 0): the recent past dense
     tokens_per_image: int = 8                 # TokenLearner outputs per image
     token_learner_hidden: int = 64
+    spatial_position: bool = False            # a learnt code per feature-map place, added before
+                                              # TokenLearner (which otherwise forgets where things are)
     text_dim: int = 384                       # all-MiniLM-L6-v2 sentence embedding
     # --- decoder ---
     d_model: int = 128

@@ -135,7 +135,8 @@ class GermModel(nn.Module):
                                         freeze_bn=c.freeze_bn)
         self.encoder.net._global_params = self.encoder.net._global_params._replace(
             drop_connect_rate=c.drop_connect_rate)
-        self.token_learner = TokenLearner(c.d_model, c.tokens_per_image, c.token_learner_hidden)
+        grid = self.encoder.feature_grid(c.text_dim) if c.spatial_position else None
+        self.token_learner = TokenLearner(c.d_model, c.tokens_per_image, c.token_learner_hidden, grid)
         self.start_token = nn.Parameter(torch.zeros(c.d_model))
         # Input embedding of "dim i took bin b" for dims 0..D-2 (the last dim is never an input).
         self.action_embed = nn.Embedding((c.action_dims - 1) * c.num_bins, c.d_model)
