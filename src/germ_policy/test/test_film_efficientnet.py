@@ -49,7 +49,7 @@ def test_token_learner_forgets_places_unless_given_a_position_code():
     coded.load_state_dict(plain.state_dict(), strict=False)
     torch.testing.assert_close(coded(fmap), plain(fmap))  # starts as the layer without it
     with torch.no_grad():
-        coded.position.normal_()
+        coded.position.normal_(0, 1 / coded.position_scale)  # a code as large as the features
     assert (coded(mirrored) - coded(fmap)).abs().max() > 0.1
     coded(fmap).sum().backward()
     assert coded.position.grad.abs().sum() > 0

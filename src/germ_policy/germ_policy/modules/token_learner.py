@@ -9,7 +9,10 @@ map leaves the tokens unchanged, so an object on the left and on the right of
 the image give the same tokens (the tiny preset's map is 4 x 4, and its tokens
 barely tell the turn direction).  With ``grid`` a learnt code per position is
 added to the features first, so each token also carries the place it attended
-to.  It starts at zero: the layer starts as the one without it.
+to.  It starts at zero: the layer starts as the one without it.  It is applied
+scaled up (``position_scale``): at the features' size (~1) a plain zero-started
+code had moved by only 0.002 after 400 fine-tuning steps at lr 2e-4, so Adam's
+steps on it are made 30x larger this way.
 """
 from __future__ import annotations
 
@@ -19,6 +22,8 @@ from torch import nn
 
 class TokenLearner(nn.Module):
     """[N, C, h, w] -> [N, num_tokens, C]."""
+
+    position_scale = 30.0
 
     def __init__(self, dim: int, num_tokens: int = 8, hidden: int = 64, grid: tuple[int, int] | None = None):
         super().__init__()
@@ -32,7 +37,7 @@ class TokenLearner(nn.Module):
         if self.position is not None:
             if tuple(fmap.shape[2:]) != self.grid:
                 raise ValueError(f"TokenLearner was built for a {self.grid} feature map, got {tuple(fmap.shape[2:])}")
-            x = x + self.position
+            x = x + self.position_scale * self.position
         x = self.norm(x)
         weights = self.attn(x).softmax(dim=1)                  # [N, hw, S], sums to 1 over space
         return torch.einsum("nps,npc->nsc", weights, x)        # [N, S, C]
