@@ -4,12 +4,12 @@ Each of the ``num_tokens`` outputs is a learnt spatial attention map (softmax
 over the h*w positions) applied to the features, so 8 tokens summarise an
 image whatever its resolution.
 
-The pooling forgets where things were: permuting the positions of the feature
-map leaves the tokens unchanged, so an object on the left and on the right of
-the image give the same tokens (the tiny preset's map is 4 x 4, and its tokens
-barely tell the turn direction).  With ``grid`` a learnt code per position is
-added to the features first, so each token also carries the place it attended
-to.  It starts at zero: the layer starts as the one without it.  It is applied
+The pooling itself forgets where things were: permuting the places of the
+feature map leaves the tokens unchanged; what they know of the place comes from
+the features (borders, receptive fields).  With ``grid`` a learnt code per place
+is added to the features first, so each token also carries the place it attended
+to.  On the tiny preset (a 4 x 4 map) it did not help (docs/results.md,
+eighteenth session), so it is off by default.  It starts at zero: the layer starts as the one without it.  It is applied
 scaled up (``position_scale``): at the features' size (~1) a plain zero-started
 code had moved by only 0.002 after 400 fine-tuning steps at lr 2e-4, so Adam's
 steps on it are made 30x larger this way.
