@@ -11,6 +11,11 @@ source tools/env.sh
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${GERM_TEST_DOMAIN_ID:-$((100 + RANDOM % 100))}"
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+# Every run starts without cached sentence embeddings, as on a fresh machine: the nodes'
+# first instruction then needs the sentence model, which once stalled policy_node there.
+GERM_TEXT_CACHE="$(mktemp -d -t germ-test-text.XXXXXX)"
+export GERM_TEXT_CACHE
+trap 'rm -rf "$GERM_TEXT_CACHE"' EXIT
 results="$ROOT/log/test-results"
 rm -rf "$results"; mkdir -p "$results"
 

@@ -25,7 +25,9 @@ def load_policy(checkpoint: str, threads: int):
     import torch
     from germ_policy.policies.germ.modeling_germ import GermPolicy
     torch.set_num_threads(max(1, threads))
-    return GermPolicy.load(checkpoint)
+    policy = GermPolicy.load(checkpoint)
+    policy.warm_up()   # before /instruction is subscribed: no multi-second stall on the first one
+    return policy
 
 
 class PolicyNode(Node):

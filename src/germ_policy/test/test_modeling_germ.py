@@ -117,6 +117,33 @@ def test_policy_act_returns_bins_and_a_safe_command(tmp_path, model):
         policy.act(frames, "  ")
 
 
+class _CountingText(_FixedText):
+    """Counts model loads and encodes, as the sentence encoder would do them."""
+
+    def __init__(self):
+        self.loads, self.encoded = 0, []
+
+    def load_model(self):
+        self.loads += 1
+
+    def encode(self, texts):
+        self.encoded += list(texts)
+        return super().encode(texts)
+
+
+def test_warm_up_loads_the_text_model_and_leaves_no_trace(model):
+    """policy_node calls warm_up at start-up: the sentence model is loaded then, no
+    instruction is encoded (nothing lands in the embedding cache) and the first real
+    decision is the one a fresh policy makes."""
+    text = _CountingText()
+    policy = GermPolicy(model, text_encoder=text)
+    policy.warm_up()
+    assert text.loads == 1 and text.encoded == [] and len(policy._tokens) == 0
+    frames = np.random.default_rng(1).integers(0, 256, (6, 40, 50, 3), dtype=np.uint8)
+    fresh = GermPolicy(model, text_encoder=_FixedText()).act(frames, "Go to the red cube.")[0]
+    np.testing.assert_array_equal(policy.act(frames, "Go to the red cube.")[0], fresh)
+
+
 def test_batched_fill_and_shared_file_match_the_per_frame_cache(tmp_path):
     torch.manual_seed(0)
     cfg = small_config("rt1")

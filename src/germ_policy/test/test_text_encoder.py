@@ -18,5 +18,8 @@ def test_sentence_embeddings_are_cached_in_memory_and_on_disk(tmp_path):
     fresh = TextEncoder(tmp_path)
     torch.testing.assert_close(fresh.encode(texts[:2]), emb[:2])
     assert not fresh.model_loaded                        # served from disk: no 8 s model load
+    model = fresh.load_model()                           # what policy_node does at start-up
+    assert fresh.model_loaded and fresh.load_model() is model
+    assert len(list(tmp_path.glob("*.npy"))) == 2        # loading encodes nothing
     with pytest.raises(TypeError):
         enc.encode([3])

@@ -335,6 +335,17 @@ class GermPolicy:
         self._tokens.clear()
 
     @torch.no_grad()
+    def warm_up(self) -> None:
+        """Load the sentence encoder and run one decode on blank frames, now.  Without it the
+        first instruction a node gets on a fresh machine (no cached embeddings) blocks its
+        control loop for seconds.  Caches nothing: the first real frames are encoded anew."""
+        self.text_encoder.load_model()
+        h, w = self.model.config.image_size
+        frames = torch.zeros(1, self.history, h, w, 3, dtype=torch.uint8, device=self.device)
+        text = torch.zeros(1, self.model.config.text_dim, device=self.device)
+        self.model.greedy_decode(self.model.frame_tokens(frames, text))
+
+    @torch.no_grad()
     def act(self, images, instruction: str) -> tuple[np.ndarray, np.ndarray]:
         """images uint8 [history, H, W, 3] (oldest first) + instruction -> (bins int64 [12], command [12])."""
         frames = torch.as_tensor(np.asarray(images))
