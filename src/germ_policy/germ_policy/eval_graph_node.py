@@ -32,13 +32,14 @@ class EvalClient(Node):
         self.status = msg
 
     def run_episode(self, job, wall_timeout: float = 300.0) -> dict:
+        # The gait word travels too: without it the graph ran the drawn gait, not --gaits'.
         req = ResetEpisode.Request(family=job.family, seed=int(job.seed), target=job.target,
-                                   instruction=job.instruction)
+                                   instruction=job.instruction, gait=job.gait)
         future = self.reset.call_async(req)
         rclpy.spin_until_future_complete(self, future, timeout_sec=30)
         res = future.result()
         base = {"family": job.family, "seed": job.seed, "instruction": job.instruction, "target": job.target,
-                "split": job.split, "scene": job.scene, "timeout": job.timeout}
+                "split": job.split, "scene": job.scene, "timeout": job.timeout, "gait": job.gait}
         if res is None or not res.success:
             return {**base, "status": "invalid", "success": False, "elapsed": 0.0,
                     "detail": res.message if res else "no answer from /sim/reset_episode"}

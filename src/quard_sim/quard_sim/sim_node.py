@@ -90,10 +90,11 @@ class SimNode(Node):
         if error:
             self.get_logger().error(f"{error}; holding the stand pose", throttle_duration_sec=2.0)
 
-    def start_episode(self, family: str = "", seed: int = 0, target: str = "", instruction: str = "") -> str | None:
+    def start_episode(self, family: str = "", seed: int = 0, target: str = "", instruction: str = "",
+                      gait: str = "") -> str | None:
         """Start an episode; returns an error message instead of raising (old episode kept)."""
         try:
-            report = self.session.start(family=family, seed=seed, target=target, instruction=instruction)
+            report = self.session.start(family=family, seed=seed, target=target, instruction=instruction, gait=gait)
         except ValueError as err:   # InstructionError is a ValueError
             self.get_logger().error(f"cannot start episode: {err}")
             return str(err)
@@ -108,7 +109,8 @@ class SimNode(Node):
 
     def on_reset(self, req: ResetEpisode.Request, res: ResetEpisode.Response) -> ResetEpisode.Response:
         self.seed = int(req.seed)
-        error = self.start_episode(family=req.family, seed=req.seed, target=req.target, instruction=req.instruction)
+        error = self.start_episode(family=req.family, seed=req.seed, target=req.target, instruction=req.instruction,
+                                   gait=req.gait)
         res.success, res.message = error is None, error or "episode started"
         r = self.session.report
         res.episode_id, res.instruction = (r.episode_id, r.instruction) if error is None else ("", "")

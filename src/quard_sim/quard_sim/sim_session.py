@@ -71,9 +71,10 @@ class SimSession:
         self._attach(self._empty, reset=True)
 
     # ------------------------------------------------------------ episodes
-    def start(self, family: str = "", seed: int = 0, target: str = "", instruction: str = "") -> EpisodeReport:
+    def start(self, family: str = "", seed: int = 0, target: str = "", instruction: str = "",
+              gait: str = "") -> EpisodeReport:
         """A new episode (like /sim/reset_episode); bad input raises ValueError, old episode kept."""
-        self.episode.reset(family=family, seed=seed, target=target, instruction=instruction)
+        self.episode.reset(family=family, seed=seed, target=target, instruction=instruction, gait=gait)
         self._attach(self.episode.world, reset=False)
         return self.episode.report
 
