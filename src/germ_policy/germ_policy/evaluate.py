@@ -65,6 +65,7 @@ class EvalConfig:
     videos: int = 5
     out: Path = Path("runs/eval")
     ros: bool = False
+    latency_ms: float = 0.0                # in-process: apply each decision this late (sim time)
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -168,7 +169,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
 
     trace = EpisodeTrace(scene)
     try:
-        report = ep.run(act, on_frame=on_frame, on_tick=trace.add)
+        report = ep.run(act, on_frame=on_frame, on_tick=trace.add, command_delay=cfg.latency_ms / 1000.0)
     finally:
         if writer:
             writer.close()
@@ -244,10 +245,11 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     summary = summarise(results)
     label = cfg.checkpoint if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
-            "wall_s": round(wall_s, 1)}
+            "latency_ms": cfg.latency_ms, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
-             f"{'ROS graph' if cfg.ros else 'in-process'}, {wall_s:.0f} s wall", "",
+             f"{'ROS graph' if cfg.ros else 'in-process'}"
+             f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -315,15 +317,22 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--videos", type=int, default=5, help="write videos of the first N episodes")
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--ros", action="store_true", help="through the real node graph instead of in-process")
+    ap.add_argument("--latency-ms", type=float, default=0.0,
+                    help="in-process: apply each command this many ms of sim time after its camera frame "
+                         "(as a node graph does; 0 = at once, as the training bags were recorded)")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
     if a.episodes < 1:
         ap.error("--episodes must be >= 1")
+    if not 0 <= a.latency_ms < 200:
+        ap.error("--latency-ms must be in [0, 200) (one 5 Hz policy period)")
+    if a.latency_ms and a.ros:
+        ap.error("--latency-ms is for in-process runs; the node graph has its own latency")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
                       workers=a.workers,
-                      videos=a.videos, out=Path(a.out), ros=a.ros)
+                      videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms)
 
 
 def main(argv=None) -> int:

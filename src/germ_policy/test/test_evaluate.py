@@ -97,3 +97,11 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
 def test_plan_cycles_the_given_gait_words():
     jobs = ev.plan(ev.EvalConfig(families=("stop",), episodes=4, gaits=("trotting", "bounding")))
     assert [j.gait for j in jobs] == ["trotting", "bounding", "trotting", "bounding"]
+
+
+def test_latency_option_is_bounded_and_in_process_only():
+    from germ_policy.evaluate import parse_args
+    assert parse_args(["--driver", "expert", "--latency-ms", "100"]).latency_ms == 100.0
+    for bad in (["--latency-ms", "200"], ["--latency-ms", "-1"], ["--latency-ms", "50", "--ros"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--driver", "expert", *bad])

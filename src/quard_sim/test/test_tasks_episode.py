@@ -76,6 +76,28 @@ def test_timeout_and_early_terminate():
     ep.close()
 
 
+def test_command_delay_holds_the_previous_command_for_part_of_each_tick():
+    """germ eval --latency-ms: each command starts that much after its tick (a stand before the
+    first), so a robot told to turn all the time starts turning later and turns less in 1 s."""
+    cfg = EpisodeConfig(success=SuccessConfig(timeouts={f: 1.0 for f in
+                                                        ("go_to", "go_avoid", "stop", "distinguish", "go_through")}))
+    turn = cs.STAND.copy()
+    turn[cs.INDEX["wz"]] = 1.0
+    turned = {}
+    ep = Episode(cfg)
+    try:
+        for delay in (0.0, 0.15):
+            ep.reset("go_to", seed=0)
+            yaw0 = ep.world.base_state().rpy[2]
+            assert ep.run(lambda st: turn, command_delay=delay).status == Status.TIMEOUT
+            turned[delay] = abs(np.angle(np.exp(1j * (ep.world.base_state().rpy[2] - yaw0))))
+        with pytest.raises(ValueError, match="command_delay"):
+            ep.run(lambda st: turn, command_delay=0.2)       # a whole policy period
+    finally:
+        ep.close()
+    assert turned[0.0] > 0.3 and turned[0.15] < turned[0.0] - 0.05, turned   # 0.60 vs 0.48 rad here
+
+
 def test_same_seed_same_trajectory_in_mujoco(episode):
     runs = []
     for _ in range(2):

@@ -175,13 +175,20 @@ class Episode:
     # ------------------------------------------------------------------ in-process loop
     def run(self, act: Callable[[TaskState], np.ndarray], on_frame: Callable | None = None,
             on_tick: Callable[[StepRecord], None] | None = None, locomotion=None,
-            control_hz: float = 100.0, camera_hz: float = 10.0) -> EpisodeReport:
-        """Run the current episode to its end with ``act(state) -> command`` at the policy rate."""
+            control_hz: float = 100.0, camera_hz: float = 10.0, command_delay: float = 0.0) -> EpisodeReport:
+        """Run the current episode to its end with ``act(state) -> command`` at the policy rate.
+
+        ``command_delay`` (s of sim time, < one policy period) applies each command that much
+        after the state it was decided on, the previous one (at first a stand) held meanwhile:
+        a node graph's image-to-command latency, which the bags' in-process rollouts do not have."""
         from low_level_ctrl.locomotion import Locomotion
         from quard_sim.robot_loop import RobotLoop
         loop = RobotLoop(self.world, locomotion or Locomotion(), control_hz=control_hz, camera_hz=camera_hz)
         loop.reset()
         period = 1.0 / self.cfg.policy_hz
+        if not 0.0 <= command_delay < period:
+            raise ValueError(f"command_delay must be in [0, {period:g}) s, got {command_delay}")
+        held = cs.stand()
         while True:
             state = self.task_state()
             cmd = cs.clamp(act(state))
@@ -190,8 +197,10 @@ class Episode:
                 on_tick(StepRecord(state, cmd, report))
             if report.done:
                 return report
-            loop.run(cmd, period, on_frame=on_frame, on_control=lambda t: self.note_contacts(),
-                     stop_on_fall=True)
+            for c, dt in ((held, command_delay), (cmd, period - command_delay)):
+                if dt > 0:
+                    loop.run(c, dt, on_frame=on_frame, on_control=lambda t: self.note_contacts(), stop_on_fall=True)
+            held = cmd
 
     def close(self) -> None:
         if self.world is not None:
