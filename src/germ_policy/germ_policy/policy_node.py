@@ -2,8 +2,11 @@
 
 Subscribes /camera/image_raw, /instruction and /episode/status; publishes
 /high_level_command at a fixed rate (default 5 Hz) from the greedy
-autoregressive decode.  All decisions (history, staleness, malformed
-images, stand commands) are made by germ_policy.policy_runtime.
+autoregressive decode: on the first camera frame of each period as it
+arrives (``decide_on_frames``, so the command is as late as the decode and
+no later), and on a timer while no frames come.  All decisions (history,
+staleness, malformed images, stand commands) are made by
+germ_policy.policy_runtime.
 """
 from __future__ import annotations
 
@@ -39,20 +42,25 @@ class PolicyNode(Node):
         p("stale_after", 1.0)
         p("threads", 1)
         p("follow_episode_instruction", True)   # take the instruction of a new sim episode
+        p("decide_on_frames", True)   # decide on a period's first frame as it arrives (else on the timer)
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         if policy is None:
             if not g("checkpoint"):
                 raise SystemExit("policy_node: set the 'checkpoint' parameter to a trained GeRM checkpoint")
             policy = load_policy(g("checkpoint"), int(g("threads")))
         size = tuple(getattr(getattr(getattr(policy, "model", None), "config", None), "image_size", (128, 128)))
-        self.runtime = PolicyRuntime(policy, RuntimeConfig(stale_after=float(g("stale_after")), image_size=size))
+        self.period = 1.0 / float(g("rate_hz"))
+        self.runtime = PolicyRuntime(policy, RuntimeConfig(stale_after=float(g("stale_after")), image_size=size,
+                                                           period=self.period))
         self.follow = bool(g("follow_episode_instruction"))
+        self.on_frames = bool(g("decide_on_frames"))
+        self.last_publish = -float("inf")
         self.episode_id = ""
         self.pub = self.create_publisher(HighLevelCommand, "/high_level_command", 10)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data)
         self.create_subscription(String, "/instruction", self.on_instruction, 10)
         self.create_subscription(EpisodeStatus, "/episode/status", self.on_status, 10)
-        self.create_timer(1.0 / float(g("rate_hz")), self.on_timer)
+        self.create_timer(self.period, self.on_timer)
         self.get_logger().info(f"GeRM policy ready ({g('checkpoint') or 'given model'}), {g('rate_hz')} Hz")
 
     def now_s(self) -> float:
@@ -62,6 +70,8 @@ class PolicyNode(Node):
         error = self.runtime.add_image(msg.width, msg.height, msg.encoding, msg.step, msg.data, self.now_s())
         if error:
             self.get_logger().error(f"camera frame refused: {error}", throttle_duration_sec=2.0)
+        elif self.on_frames and self.runtime.frame_due(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9):
+            self.publish_decision()
 
     def on_instruction(self, msg: String) -> None:
         error = self.runtime.set_instruction(msg.data)
@@ -80,6 +90,13 @@ class PolicyNode(Node):
             self.get_logger().info(f"episode {msg.episode_id} ended ({msg.detail}); standing")
 
     def on_timer(self) -> None:
+        # With decide_on_frames the timer only fills in while frames do not come (none yet,
+        # stale, malformed): the command stream keeps its rate and ends in a stand.
+        if self.on_frames and self.now_s() - self.last_publish < 1.5 * self.period:
+            return
+        self.publish_decision()
+
+    def publish_decision(self) -> None:
         try:
             vec = self.runtime.decide(self.now_s())
         except Exception as err:   # never let a model error leave the robot running on
@@ -90,6 +107,7 @@ class PolicyNode(Node):
         msg = cs.from_vector(vec, HighLevelCommand())
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(msg)
+        self.last_publish = self.now_s()
 
 
 def main(args=None):

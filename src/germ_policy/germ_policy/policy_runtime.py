@@ -12,6 +12,11 @@ evaluation, so both see the robot the same way:
   the episode has ended; otherwise the newest frame joins the history and
   GeRM decodes greedily on ``history`` of them, at the ticks its config names
   (``history_stride`` apart, or ``history_ticks``; ``FrameHistory``);
+* ``frame_due(stamp)`` says whether a camera frame should be decided on at once: the
+  first frame of each policy period (policy_node's ``decide_on_frames``).  Deciding on
+  the frame as it arrives, not on a free-running timer, keeps the image-to-command
+  latency to the decode itself: the bags were recorded with none, and 100 ms of it cost
+  the committed checkpoint 14 points in-process (`germ eval --latency-ms`);
 * a decision with ``terminate = 1`` is the policy's claim that the task is done:
   from then on it stands with terminate set until the next instruction, rather
   than walking off again while the simulator takes its verdict.
@@ -97,6 +102,7 @@ class FrameHistory:
 @dataclass
 class RuntimeConfig:
     stale_after: float = 1.0        # s: older images make the robot stand
+    period: float = 0.2             # s between decisions (1 / policy rate)
     image_size: tuple[int, int] = (128, 128)   # (H, W) the policy is fed
 
 
@@ -112,6 +118,7 @@ class PolicyRuntime:
         self.episode_over = False
         self.terminated = False
         self.last_reason = "no instruction yet"
+        self.next_frame_decision: float | None = None   # stamp from which a frame is decided on
 
     def set_instruction(self, text: str) -> str | None:
         text = (text or "").strip()
@@ -123,6 +130,7 @@ class PolicyRuntime:
         self.last_image_time = None
         self.episode_over = False
         self.terminated = False
+        self.next_frame_decision = None
         self.policy.reset()
         return None
 
@@ -137,6 +145,17 @@ class PolicyRuntime:
             return str(err)
         self.add_frame(img, t)
         return None
+
+    def frame_due(self, stamp: float) -> bool:
+        """Is a frame stamped ``stamp`` the first of its policy period?  (Then it is decided
+        on now.)  A quarter period of slack absorbs stamp jitter; with a 10 Hz camera and a
+        5 Hz policy every second frame is due.  A clock that went back (a restarted
+        simulator) starts the schedule again."""
+        nxt, period = self.next_frame_decision, self.cfg.period
+        if nxt is not None and nxt - 2 * period <= stamp < nxt - 0.25 * period:
+            return False
+        self.next_frame_decision = stamp + period
+        return True
 
     def add_frame(self, rgb: np.ndarray, t: float) -> None:
         """The newest camera frame; it joins the history at the next decision."""

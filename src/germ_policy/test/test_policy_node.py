@@ -4,6 +4,7 @@ The model is a small randomly initialised GeRM (behaviour of the node, not
 of a trained policy, is under test): its commands are never exactly the
 stand command, so "standing" is observable.
 """
+import itertools
 import random
 import subprocess
 import sys
@@ -44,9 +45,14 @@ class Feeder(Node):
         self.image_pub = self.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
         self.instr_pub = self.create_publisher(String, "/instruction", 10)
         self.cmds: list[tuple[float, np.ndarray]] = []
+        self.stamps: list[float] = []   # of the commands: the node's sim time when it decided
+        self.frame_times: list[float] = []
         self.t = 0.0
-        self.create_subscription(HighLevelCommand, "/high_level_command",
-                                 lambda m: self.cmds.append((self.t, cs.to_vector(m))), 10)
+        self.create_subscription(HighLevelCommand, "/high_level_command", self.on_command, 10)
+
+    def on_command(self, m):
+        self.cmds.append((self.t, cs.to_vector(m)))
+        self.stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
 
     def image(self, rgb=None, **override):
         rgb = np.random.default_rng(int(self.t * 10)).integers(0, 255, (64, 64, 3), dtype=np.uint8) \
@@ -59,13 +65,20 @@ class Feeder(Node):
         self.image_pub.publish(msg)
 
 
-def run_sim_time(feeder, executor, seconds, images=True, bad=None, rtf=1.0):
-    """Advance the fake clock in 10 ms steps; camera at 10 Hz unless images=False."""
+def run_sim_time(feeder, executor, seconds, images=True, bad=None, rtf=1.0, gaps=None):
+    """Advance the fake clock in 10 ms steps; camera at 10 Hz unless images=False, or after
+    ``gaps`` steps (cycled) between frames: an irregular camera."""
     steps = int(round(seconds / 0.01))
-    for _ in range(steps):
+    gaps = itertools.cycle(gaps) if gaps else None
+    next_frame = 0
+    for i in range(steps):
         feeder.t = round(feeder.t + 0.01, 4)
         feeder.clock_pub.publish(Clock(clock=rclpy.time.Time(seconds=feeder.t).to_msg()))
-        if round(feeder.t * 100) % 10 == 0:
+        if gaps and i == next_frame:
+            next_frame += next(gaps)
+            feeder.frame_times.append(feeder.t)
+            feeder.image()
+        elif not gaps and round(feeder.t * 100) % 10 == 0:
             if bad is not None:
                 feeder.image(**bad)
             elif images:
@@ -101,6 +114,14 @@ def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoi
         run_sim_time(feeder, executor, 4.0)
         acting = [v for t, v in feeder.cmds if t > t_instr + 2.0]
         assert acting and not any(is_stand(v) for v in acting), "policy did not act on fresh images"
+        # It decides on a period's first frame as the frame arrives, not on a free-running timer:
+        # with an irregular camera (~10 Hz) each decision follows a frame within a clock step.
+        n = len(feeder.cmds)
+        run_sim_time(feeder, executor, 3.0, gaps=(8, 12, 9, 11, 13, 7))
+        stamps = feeder.stamps[n + 2:]
+        lag = [s - max(f for f in feeder.frame_times if f <= s + 1e-6) for s in stamps]
+        assert len(stamps) >= 10 and max(lag) < 0.025, f"decisions not on the frames: lags {lag}"
+        assert 0.15 < np.median(np.diff(stamps)) < 0.25, stamps
 
         # Images stop: within stale_after (+ one tick) the node commands a stand.
         feeder.cmds.clear()

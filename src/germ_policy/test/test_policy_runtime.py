@@ -75,6 +75,20 @@ def test_history_holds_one_frame_per_decision_oldest_first():
     assert [int(im[0, 0, 0]) for im in pol.calls[-1][0]] == [3, 5, 7]
 
 
+def test_the_first_frame_of_each_period_is_due_for_a_decision():
+    """policy_node decides on these frames as they arrive: every second one of a 10 Hz camera
+    at 5 Hz, whatever the stamps' jitter; a new instruction or a clock gone back starts again."""
+    rt = PolicyRuntime(RecordingPolicy(), RuntimeConfig(image_size=(8, 8), period=0.2))
+    rt.set_instruction("a")
+    jitter = [0.0, 0.004, -0.003, 0.002, 0.0, -0.004, 0.003, 0.001, 0.0, 0.002]
+    stamps = [1.0 + 0.1 * i + j for i, j in enumerate(jitter)]
+    assert [rt.frame_due(s) for s in stamps] == [True, False] * 5
+    assert [rt.frame_due(s) for s in (2.5, 2.6, 2.7)] == [True, False, True]   # a dropped frame
+    rt.set_instruction("b")
+    assert rt.frame_due(2.75)                        # at once after a new instruction
+    assert rt.frame_due(0.3) and not rt.frame_due(0.4) and rt.frame_due(0.5)   # simulator restarted
+
+
 def test_a_strided_history_decides_on_frames_stride_ticks_apart():
     """history_offsets (4, 2, 0), i.e. history_stride=2, as the dataset's windows: ticks t-4,
     t-2, t; the first frame pads."""
