@@ -83,7 +83,9 @@ class PolicyNode(Node):
     def on_status(self, msg: EpisodeStatus) -> None:
         if msg.state == EpisodeStatus.RUNNING and msg.episode_id != self.episode_id:
             self.episode_id = msg.episode_id
-            if self.follow and msg.instruction and msg.instruction != self.runtime.instruction:
+            # A new episode starts afresh even with the last one's instruction: a new history,
+            # and no longer standing because the last episode ended.
+            if self.follow and msg.instruction:
                 self.runtime.set_instruction(msg.instruction)
         elif msg.state in DONE_STATES and msg.episode_id == self.episode_id and not self.runtime.episode_over:
             self.runtime.end_episode()

@@ -38,6 +38,7 @@ class Locomotion:
                  controller_cfg: GaitControllerConfig | None = None):
         self.cfg = cfg or LocomotionConfig()
         self.controller = controller or GaitController(controller_cfg)
+        self.episode_id = ""
         self.reset()
 
     def reset(self) -> None:
@@ -45,6 +46,17 @@ class Locomotion:
         self.command = cs.STAND.copy()      # last good command, clamped
         self.command_time: float | None = None
         self.last_error: str | None = None
+
+    def start_episode(self, episode_id: str) -> bool:
+        """The simulator started episode ``episode_id`` (the robot was put back at its start):
+        forget the controller's state, as the in-process loop starts each episode with a new
+        controller.  Its integrators and gait phase from the last episode (wound up after a
+        fall, say) would otherwise act on the new robot.  True if it was a new episode."""
+        if not episode_id or episode_id == self.episode_id:
+            return False
+        self.episode_id = episode_id
+        self.reset()
+        return True
 
     def set_command(self, vec, t: float) -> str | None:
         """Take a new 12-d command received at sim time ``t``; returns an error reason or None."""

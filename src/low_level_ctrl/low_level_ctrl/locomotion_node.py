@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 
 from low_level_ctrl import command_space as cs
 from low_level_ctrl.locomotion import Locomotion, LocomotionConfig
-from quard_msgs.msg import HighLevelCommand, JointTargets
+from quard_msgs.msg import EpisodeStatus, HighLevelCommand, JointTargets
 
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in ("FL", "FR", "RL", "RR") for part in ("hip", "thigh", "calf"))
 
@@ -48,6 +48,7 @@ class LocomotionNode(Node):
         self.create_subscription(HighLevelCommand, "/high_level_command", self.on_command, 10)
         self.create_subscription(Odometry, "/odom", self.on_odom, qos_profile_sensor_data)
         self.create_subscription(JointState, "/joint_states", self.on_joints, qos_profile_sensor_data)
+        self.create_subscription(EpisodeStatus, "/episode/status", self.on_status, 10)
         self.create_timer(1.0 / self.get_parameter("rate_hz").value, self.on_timer)
 
     def now_s(self) -> float:
@@ -58,6 +59,10 @@ class LocomotionNode(Node):
         if error:
             self.get_logger().error(f"rejected command: {error}; holding a safe stand",
                                     throttle_duration_sec=1.0)
+
+    def on_status(self, msg: EpisodeStatus) -> None:
+        if msg.state == EpisodeStatus.RUNNING and self.loco.start_episode(msg.episode_id):
+            self.get_logger().info(f"episode {msg.episode_id}: controller reset")
 
     def on_odom(self, msg: Odometry) -> None:
         self.base = base_state_from_odom(msg)

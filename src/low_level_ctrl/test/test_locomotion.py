@@ -170,3 +170,20 @@ def test_stance_width_is_kept_in_the_stable_band():
     cmd[cs.INDEX["foot_width"]] = cs.LOW[cs.INDEX["foot_width"]]
     feet = ctrl._nominal_feet(cmd)
     assert feet[0, 1] - feet[1, 1] == pytest.approx(ctrl.cfg.min_foot_width)
+
+
+def test_a_new_episode_starts_the_controller_afresh():
+    """locomotion_node calls start_episode on each new /episode/status id: what the controller
+    integrated while walking (or after a fall) in one episode must not act on the next."""
+    loco = Locomotion()
+    assert loco.start_episode("ep-1")
+    fresh = loco.step(_state(), np.zeros(12), np.zeros(12), 0.0).copy()
+    for k in range(100):   # 1 s walking while the robot does not move: integrators wind up
+        loco.set_command(_walk(1.0), 0.01 * k)
+        loco.step(_state(), np.zeros(12), np.zeros(12), 0.01 * k)
+    assert np.abs(loco.controller.v_int).max() > 0 and loco.controller.v_ref[0] > 0
+    assert not loco.start_episode("ep-1") and loco.controller.v_ref[0] > 0   # same episode: kept
+    assert loco.start_episode("ep-2")
+    assert np.all(loco.controller.v_int == 0) and np.all(loco.controller.v_ref == 0)
+    assert np.allclose(loco.command, cs.STAND) and loco.command_time is None
+    np.testing.assert_allclose(loco.step(_state(), np.zeros(12), np.zeros(12), 0.0), fresh)
