@@ -15,7 +15,7 @@ from rclpy.node import Node
 from tqdm import tqdm
 
 from germ_policy.launcher import Graph, graph_nodes
-from quard_msgs.msg import EpisodeStatus
+from quard_msgs.msg import EpisodeStatus, HighLevelCommand
 from quard_msgs.srv import ResetEpisode
 
 STATE_NAMES = {1: "success", 2: "failure", 3: "timeout"}
@@ -26,10 +26,23 @@ class EvalClient(Node):
         super().__init__("germ_eval")
         self.status: EpisodeStatus | None = None
         self.create_subscription(EpisodeStatus, "/episode/status", self.on_status, 10)
+        self.commands = 0
+        self.create_subscription(HighLevelCommand, "/high_level_command", self.on_command, 10)
         self.reset = self.create_client(ResetEpisode, "/sim/reset_episode")
 
     def on_status(self, msg: EpisodeStatus) -> None:
         self.status = msg
+
+    def on_command(self, msg: HighLevelCommand) -> None:
+        self.commands += 1
+
+    def wait_for_driver(self, timeout_s: float) -> bool:
+        """Until the driver's first command: an episode started earlier would lose its first
+        seconds to the policy's model load."""
+        end = time.monotonic() + timeout_s
+        while self.commands == 0 and time.monotonic() < end:
+            rclpy.spin_once(self, timeout_sec=0.05)
+        return self.commands > 0
 
     def run_episode(self, job, wall_timeout: float = 300.0) -> dict:
         # The gait word travels too: without it the graph ran the drawn gait, not --gaits'.
@@ -59,13 +72,17 @@ def run_through_graph(jobs, cfg, progress: bool = True) -> list[dict]:
     if any(j.scene or j.timeout or j.split != "seen" for j in jobs):
         raise ValueError("--ros runs the simulator's own scenes: scene overrides, timeouts and the held-out "
                          "split are in-process only (drop --ros)")
-    nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=0.0, source="eval")
+    # Real time by default: the simulator does not wait for the policy, and faster than real time
+    # a 5 Hz policy decides late and irregularly (24 % against 50 % in-process at rtf 0 here).
+    nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=cfg.ros_rtf, source="eval")
     rclpy.init()
     client = EvalClient()
     results = []
     with Graph(nodes, log_dir=Path(cfg.out) / "logs") as graph:
         if not client.reset.wait_for_service(timeout_sec=120):
             raise RuntimeError(f"sim_node did not come up: {graph.dead()}")
+        if not client.wait_for_driver(timeout_s=120):   # its model loaded: it commands (stands)
+            raise RuntimeError(f"the {cfg.driver} node sent no command: {graph.dead()}; logs in {cfg.out}/logs")
         for job in tqdm(jobs, desc="eval (ROS graph)", unit="ep", disable=not progress):
             if graph.dead():
                 raise RuntimeError(f"a node died: {graph.dead()}; logs in {cfg.out}/logs")

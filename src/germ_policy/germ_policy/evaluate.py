@@ -66,6 +66,7 @@ class EvalConfig:
     out: Path = Path("runs/eval")
     ros: bool = False
     latency_ms: float = 0.0                # in-process: apply each decision this late (sim time)
+    ros_rtf: float = 1.0                   # --ros: the simulator's real-time factor (0 = as fast as it can)
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -245,7 +246,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     summary = summarise(results)
     label = cfg.checkpoint if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
-            "latency_ms": cfg.latency_ms, "wall_s": round(wall_s, 1)}
+            "latency_ms": cfg.latency_ms, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
@@ -317,6 +318,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--videos", type=int, default=5, help="write videos of the first N episodes")
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--ros", action="store_true", help="through the real node graph instead of in-process")
+    ap.add_argument("--ros-rtf", type=float, default=1.0,
+                    help="--ros: real-time factor of the simulator (0 = as fast as the graph sustains; "
+                         "the policy node is not waited for, so faster than real time it decides late)")
     ap.add_argument("--latency-ms", type=float, default=0.0,
                     help="in-process: apply each command this many ms of sim time after its camera frame "
                          "(as a node graph does; 0 = at once, as the training bags were recorded)")
@@ -327,12 +331,14 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--episodes must be >= 1")
     if not 0 <= a.latency_ms < 200:
         ap.error("--latency-ms must be in [0, 200) (one 5 Hz policy period)")
+    if a.ros_rtf < 0:
+        ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
         ap.error("--latency-ms is for in-process runs; the node graph has its own latency")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
                       workers=a.workers,
-                      videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms)
+                      videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf)
 
 
 def main(argv=None) -> int:

@@ -54,7 +54,7 @@ class PolicyNode(Node):
                                                            period=self.period))
         self.follow = bool(g("follow_episode_instruction"))
         self.on_frames = bool(g("decide_on_frames"))
-        self.last_publish = -float("inf")
+        self.last_frame_decision = -float("inf")
         self.episode_id = ""
         self.pub = self.create_publisher(HighLevelCommand, "/high_level_command", 10)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data)
@@ -71,6 +71,7 @@ class PolicyNode(Node):
         if error:
             self.get_logger().error(f"camera frame refused: {error}", throttle_duration_sec=2.0)
         elif self.on_frames and self.runtime.frame_due(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9):
+            self.last_frame_decision = self.now_s()
             self.publish_decision()
 
     def on_instruction(self, msg: String) -> None:
@@ -92,9 +93,9 @@ class PolicyNode(Node):
             self.get_logger().info(f"episode {msg.episode_id} ended ({msg.detail}); standing")
 
     def on_timer(self) -> None:
-        # With decide_on_frames the timer only fills in while frames do not come (none yet,
-        # stale, malformed): the command stream keeps its rate and ends in a stand.
-        if self.on_frames and self.now_s() - self.last_publish < 1.5 * self.period:
+        # With decide_on_frames the timer only fills in, at its full rate, while frames do not
+        # come (none yet, stale, malformed): the command stream keeps going and ends in a stand.
+        if self.on_frames and self.now_s() - self.last_frame_decision < 1.5 * self.period:
             return
         self.publish_decision()
 
@@ -109,7 +110,6 @@ class PolicyNode(Node):
         msg = cs.from_vector(vec, HighLevelCommand())
         msg.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(msg)
-        self.last_publish = self.now_s()
 
 
 def main(args=None):
