@@ -72,8 +72,8 @@ def run_through_graph(jobs, cfg, progress: bool = True) -> list[dict]:
     if any(j.scene or j.timeout or j.split != "seen" for j in jobs):
         raise ValueError("--ros runs the simulator's own scenes: scene overrides, timeouts and the held-out "
                          "split are in-process only (drop --ros)")
-    # Real time by default: the simulator does not wait for the policy, and faster than real time
-    # a 5 Hz policy decides late and irregularly (24 % against 50 % in-process at rtf 0 here).
+    # Real time by default: the simulator does not wait for the policy, and at 1.65x real time
+    # its 5 Hz commands came at irregular stamps (the success rate was 24 % at both speeds).
     nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=cfg.ros_rtf, source="eval")
     rclpy.init()
     client = EvalClient()
