@@ -1,8 +1,12 @@
 """locomotion_node: /high_level_command + /odom + /joint_states -> /joint_targets.
 
 A thin adapter over low_level_ctrl.locomotion.Locomotion, which clamps,
-rejects NaN and stands the robot when commands go stale.  Runs on sim time
+rejects NaN and stands the robot when commands go stale.  It ticks on the
+robot's state, not on a timer: once /odom and /joint_states of a new instant
+have both arrived (StateSync), at most ``rate_hz`` times per second of their
+stamps, and stamps its targets with that instant.  Runs on sim time
 (use_sim_time) so that it follows the simulator at any real-time factor.
+No state, no targets: the simulator then holds its stand pose.
 """
 from __future__ import annotations
 
@@ -13,10 +17,12 @@ import rclpy
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from low_level_ctrl import command_space as cs
 from low_level_ctrl.locomotion import Locomotion, LocomotionConfig
+from low_level_ctrl.state_sync import StateSync
 from quard_msgs.msg import EpisodeStatus, HighLevelCommand, JointTargets
 
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in ("FL", "FR", "RL", "RR") for part in ("hip", "thigh", "calf"))
@@ -36,20 +42,22 @@ def base_state_from_odom(msg: Odometry) -> SimpleNamespace:
                            lin_vel_world=rot @ v_body, ang_vel_body=w_body)
 
 
+def stamp_s(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
 class LocomotionNode(Node):
     def __init__(self):
         super().__init__("locomotion")
-        self.declare_parameter("rate_hz", 100.0)
+        self.declare_parameter("rate_hz", 100.0)     # the most control ticks per second of state
         self.declare_parameter("stale_after", 0.5)
         self.loco = Locomotion(LocomotionConfig(stale_after=self.get_parameter("stale_after").value))
-        self.base = None
-        self.q = self.dq = None
+        self.sync = StateSync(period=1.0 / float(self.get_parameter("rate_hz").value))
         self.pub = self.create_publisher(JointTargets, "/joint_targets", 10)
         self.create_subscription(HighLevelCommand, "/high_level_command", self.on_command, 10)
         self.create_subscription(Odometry, "/odom", self.on_odom, qos_profile_sensor_data)
         self.create_subscription(JointState, "/joint_states", self.on_joints, qos_profile_sensor_data)
         self.create_subscription(EpisodeStatus, "/episode/status", self.on_status, 10)
-        self.create_timer(1.0 / self.get_parameter("rate_hz").value, self.on_timer)
 
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -65,7 +73,7 @@ class LocomotionNode(Node):
             self.get_logger().info(f"episode {msg.episode_id}: controller reset")
 
     def on_odom(self, msg: Odometry) -> None:
-        self.base = base_state_from_odom(msg)
+        self.control(self.sync.add_base(stamp_s(msg), base_state_from_odom(msg)))
 
     def on_joints(self, msg: JointState) -> None:
         index = {n: i for i, n in enumerate(msg.name)}
@@ -74,15 +82,18 @@ class LocomotionNode(Node):
         except KeyError as err:
             self.get_logger().error(f"/joint_states lacks joint {err}", throttle_duration_sec=5.0)
             return
-        self.q = np.asarray(msg.position, float)[order]
-        self.dq = np.asarray(msg.velocity, float)[order] if len(msg.velocity) else np.zeros(12)
+        q = np.asarray(msg.position, float)[order]
+        dq = np.asarray(msg.velocity, float)[order] if len(msg.velocity) else np.zeros(12)
+        self.control(self.sync.add_joints(stamp_s(msg), q, dq))
 
-    def on_timer(self) -> None:
-        if self.base is None or self.q is None:
-            return  # nothing to control yet; the simulator holds its stand pose
-        targets = self.loco.step(self.base, self.q, self.dq, self.now_s())
+    def control(self, state) -> None:
+        """One control tick on a complete state (t, base, q, dq); None: not due."""
+        if state is None:
+            return
+        t, base, q, dq = state
+        targets = self.loco.step(base, q, dq, t)
         msg = JointTargets(name=list(JOINT_NAMES), position=[float(v) for v in targets])
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = Time(nanoseconds=round(t * 1e9)).to_msg()
         self.pub.publish(msg)
 
 

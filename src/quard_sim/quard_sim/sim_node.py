@@ -1,6 +1,6 @@
 """sim_node: the MuJoCo Go1 as a ROS 2 node.
 
-Publishes /camera/image_raw (10 Hz), /odom and /joint_states (50 Hz),
+Publishes /camera/image_raw (10 Hz), /odom and /joint_states (100 Hz),
 /clock (every step) and /episode/status; takes /joint_targets, /instruction
 and the /sim/reset_episode service.  The physics, scenes and episode logic
 live in SimSession and quard_sim.tasks; this file only adapts them.
@@ -35,7 +35,7 @@ class SimNode(Node):
         p("image_width", 128)
         p("image_height", 128)
         p("camera_hz", 10.0)
-        p("odom_hz", 50.0)
+        p("odom_hz", 100.0)          # locomotion_node ticks on each state: keep it at its control rate
         p("family", "")              # start an episode of this family at launch ("" = empty world)
         p("seed", 0)
         p("instruction", "")

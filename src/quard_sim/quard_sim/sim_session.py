@@ -22,7 +22,7 @@ class SimConfig:
     """Rates and safety limits of the simulator node (all times are sim time)."""
     image_size: tuple[int, int] = (128, 128)   # height, width of /camera/image_raw (as World)
     camera_hz: float = 10.0
-    odom_hz: float = 50.0                      # /odom and /joint_states
+    odom_hz: float = 100.0                     # /odom and /joint_states: the control rate (locomotion ticks on them)
     judge_hz: float = 5.0                      # success checks, at the policy rate
     status_hz: float = 1.0                     # /episode/status heartbeat
     physics_dt: float = 0.002
