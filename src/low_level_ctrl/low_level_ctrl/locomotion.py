@@ -47,15 +47,20 @@ class Locomotion:
         self.command_time: float | None = None
         self.last_error: str | None = None
 
-    def start_episode(self, episode_id: str) -> bool:
-        """The simulator started episode ``episode_id`` (the robot was put back at its start):
-        forget the controller's state, as the in-process loop starts each episode with a new
-        controller.  Its integrators and gait phase from the last episode (wound up after a
-        fall, say) would otherwise act on the new robot.  True if it was a new episode."""
+    def start_episode(self, episode_id: str, start_time: float | None = None) -> bool:
+        """The simulator started episode ``episode_id`` (the robot was put back at its start)
+        at sim time ``start_time``: forget the controller's state, as the in-process loop starts
+        each episode with a new controller.  Its integrators and gait phase from the last
+        episode (wound up after a fall, say) would otherwise act on the new robot.  A command
+        received at or after ``start_time`` is the new episode's (the driver's first command can
+        overtake the status message on its way) and is kept.  True if it was a new episode."""
         if not episode_id or episode_id == self.episode_id:
             return False
         self.episode_id = episode_id
+        command, command_time = self.command, self.command_time
         self.reset()
+        if start_time is not None and command_time is not None and command_time >= start_time:
+            self.command, self.command_time = command, command_time
         return True
 
     def set_command(self, vec, t: float) -> str | None:

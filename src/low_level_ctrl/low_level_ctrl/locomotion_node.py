@@ -69,7 +69,8 @@ class LocomotionNode(Node):
                                     throttle_duration_sec=1.0)
 
     def on_status(self, msg: EpisodeStatus) -> None:
-        if msg.state == EpisodeStatus.RUNNING and self.loco.start_episode(msg.episode_id):
+        if msg.state == EpisodeStatus.RUNNING and self.loco.start_episode(msg.episode_id, stamp_s(msg)):
+            self.sync.reset()   # tick on the new robot's first state
             self.get_logger().info(f"episode {msg.episode_id}: controller reset")
 
     def on_odom(self, msg: Odometry) -> None:

@@ -25,6 +25,10 @@ class StateSync:
         self.base = self.joints = None          # (stamp, value) of the latest of each
         self.last_tick: float | None = None
 
+    def reset(self) -> None:
+        """Tick on the next complete state whatever its stamp (a new episode's robot)."""
+        self.last_tick = None
+
     def add_base(self, stamp: float, base) -> tuple | None:
         self.base = (float(stamp), base)
         return self._due()

@@ -187,3 +187,17 @@ def test_a_new_episode_starts_the_controller_afresh():
     assert np.all(loco.controller.v_int == 0) and np.all(loco.controller.v_ref == 0)
     assert np.allclose(loco.command, cs.STAND) and loco.command_time is None
     np.testing.assert_allclose(loco.step(_state(), np.zeros(12), np.zeros(12), 0.0), fresh)
+
+
+def test_a_command_that_overtook_the_new_episode_status_is_kept():
+    """The driver's first command of an episode can reach locomotion_node before the episode's
+    status does; wiping it there left the robot standing until the next command (0.2 s)."""
+    loco = Locomotion()
+    loco.start_episode("ep-1", 0.0)
+    loco.set_command(_walk(1.0), 4.99)           # the old episode's last command
+    assert loco.start_episode("ep-2", 5.0)
+    assert loco.command_time is None             # ... is not the new episode's
+    loco.set_command(_walk(0.5), 7.02)           # the new episode's first, before its status
+    assert loco.start_episode("ep-3", 7.0)
+    assert loco.command_time == 7.02 and loco.command[cs.INDEX["vx"]] == 0.5
+    assert np.all(loco.controller.v_ref == 0)    # the controller itself starts afresh

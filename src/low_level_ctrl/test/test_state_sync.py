@@ -50,6 +50,15 @@ def test_a_simulator_clock_that_restarts_lower_is_followed():
     assert sync.add_joints(0.0, Q, DQ)[1] == "b"
 
 
+def test_after_a_reset_the_next_state_ticks_at_once():
+    sync = StateSync(period=0.01)
+    sync.add_base(2.004, "old")
+    assert sync.add_joints(2.004, Q, DQ) is not None
+    sync.reset()                                  # a new episode's robot, its first state 2 ms later
+    sync.add_base(2.006, "new")
+    assert sync.add_joints(2.006, Q, DQ)[1] == "new"
+
+
 def test_a_period_must_be_positive():
     with pytest.raises(ValueError):
         StateSync(period=0.0)
