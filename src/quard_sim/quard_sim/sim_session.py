@@ -28,7 +28,8 @@ class SimConfig:
     physics_dt: float = 0.002
     joint_timeout_s: float = 0.25              # stale /joint_targets -> hold the stand pose
     lockstep_lag_s: float = 0.012              # wait for a controller lagging more than this (<= 0: never);
-                                               # just over one 100 Hz control period
+                                               # just over one control period: targets for the state of
+                                               # time t then apply by t + 4 ms at the latest
     split: str = "seen"
 
 
