@@ -4,7 +4,7 @@ locomotion_node gets the robot's state as two topics, /odom (trunk) and
 /joint_states (legs), stamped with the simulator's time.  The gait controller
 must run on a state of one instant, as the in-process loop does: ticking on a
 timer with state held from an older sample (odometry at half the control rate,
-say) makes its feedback alias, and a trot turned at a quarter to all of its
+say) makes its feedback alias, and a trot turned at a fifth to all of its
 commanded yaw rate depending on the phase between the two clocks
 (docs/locomotion.md, "Control on fresh state").  So the node ticks when both
 halves of a new state have arrived, at most once per control period.
