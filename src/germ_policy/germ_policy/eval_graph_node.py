@@ -69,12 +69,16 @@ class EvalClient(Node):
 
 
 def run_through_graph(jobs, cfg, progress: bool = True) -> list[dict]:
-    if any(j.scene or j.timeout or j.split != "seen" for j in jobs):
-        raise ValueError("--ros runs the simulator's own scenes: scene overrides, timeouts and the held-out "
-                         "split are in-process only (drop --ros)")
+    if any(j.scene or j.timeout for j in jobs):
+        raise ValueError("--ros runs the simulator's own scenes: scene overrides and timeouts are "
+                         "in-process only (drop --ros)")
+    splits = {j.split for j in jobs}
+    if len(splits) > 1:
+        raise ValueError(f"--ros runs one split per simulator, got {sorted(splits)}: evaluate them separately")
     # Real time by default: the simulator does not wait for the policy, and at 1.65x real time
     # its 5 Hz commands came at irregular stamps (the success rate was 24 % at both speeds).
-    nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=cfg.ros_rtf, source="eval")
+    nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=cfg.ros_rtf, source="eval",
+                        split=splits.pop() if splits else "seen")
     rclpy.init()
     client = EvalClient()
     results = []

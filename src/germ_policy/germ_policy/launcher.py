@@ -150,9 +150,10 @@ def reap(parent: int, pids: list[int], grace_s: float = 5.0, poll_s: float = 0.2
 
 def graph_nodes(driver: str = "none", checkpoint: str = "", record: str = "", family: str = "go_to",
                 seed: int = 0, rtf: float = 1.0, video: str = "", source: str = "eval",
-                instruction: str = "") -> list[NodeSpec]:
+                instruction: str = "", split: str = "seen") -> list[NodeSpec]:
     """The standard graph: sim + locomotion [+ expert | policy] [+ recorder]."""
-    sim = NodeSpec("quard_sim", "sim_node", {"family": family, "seed": seed, "rtf": rtf, "source": source}, "sim")
+    sim = NodeSpec("quard_sim", "sim_node", {"family": family, "seed": seed, "rtf": rtf, "source": source,
+                                             "split": split}, "sim")
     if instruction:
         sim.params["instruction"] = instruction
     if video:

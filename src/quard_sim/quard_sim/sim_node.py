@@ -40,6 +40,7 @@ class SimNode(Node):
         p("seed", 0)
         p("instruction", "")
         p("source", "eval")          # written into EpisodeStatus (demo | auto | eval)
+        p("split", "seen")           # objects and phrasings of new scenes: seen | unseen (held out of training)
         p("video_path", "")          # MP4 of head camera + chase view
         p("lockstep", True)          # wait for a lagging controller instead of running away from it
         p("wait_for_nodes", "")      # comma-separated node names to wait for before the first step
@@ -48,7 +49,7 @@ class SimNode(Node):
         self.rtf = float(g("rtf"))
         self.source = g("source")
         cfg = SimConfig(image_size=(int(g("image_height")), int(g("image_width"))),
-                        camera_hz=float(g("camera_hz")), odom_hz=float(g("odom_hz")))
+                        camera_hz=float(g("camera_hz")), odom_hz=float(g("odom_hz")), split=str(g("split")))
         if not g("lockstep"):
             cfg.lockstep_lag_s = 0.0
         self.session = SimSession(cfg)
