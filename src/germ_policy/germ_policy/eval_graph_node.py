@@ -75,8 +75,8 @@ def run_through_graph(jobs, cfg, progress: bool = True) -> list[dict]:
     splits = {j.split for j in jobs}
     if len(splits) > 1:
         raise ValueError(f"--ros runs one split per simulator, got {sorted(splits)}: evaluate them separately")
-    # Real time by default: the simulator does not wait for the policy, and at 1.65x real time
-    # its 5 Hz commands came at irregular stamps (the success rate was 24 % at both speeds).
+    # Real time by default: the simulator does not wait for the policy, and faster than real
+    # time its 5 Hz commands came at irregular stamps (two in one instant, then none for 0.4 s).
     nodes = graph_nodes(driver=cfg.driver, checkpoint=cfg.checkpoint, family="", rtf=cfg.ros_rtf, source="eval",
                         split=splits.pop() if splits else "seen")
     rclpy.init()
