@@ -30,6 +30,27 @@ def test_frozen_prefix_gets_no_gradient_trainable_blocks_do():
     assert not enc.net._bn0.training and not enc.net._blocks[9]._bn1.training  # BN statistics kept
 
 
+def test_folded_batchnorm_gives_the_same_features_and_refuses_training():
+    torch.manual_seed(0)
+    enc = FiLMEfficientNet("efficientnet-lite0", (64, 64), text_dim=8, out_dim=16, pretrained=True,
+                           frozen_blocks=8, freeze_bn=True).eval()
+    torch.nn.init.normal_(enc.films[-1].gamma.weight)  # FiLM inside the folded blocks is not the identity
+    frames = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    text = torch.randn(2, 8)
+    with torch.no_grad():
+        want = enc(frames, text)
+        enc.fold_batchnorm()
+        got = enc(frames, text)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules())
+    assert want.abs().mean() > 0.1   # pretrained ImageNet features, not a vanishing map
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-4)
+    enc.fold_batchnorm()             # again: nothing left to fold, nothing changes
+    with torch.no_grad():
+        torch.testing.assert_close(enc(frames, text), got)
+    with pytest.raises(RuntimeError, match="folded"):
+        enc.train()
+
+
 def test_token_learner_makes_num_tokens_per_image():
     tl = TokenLearner(16, num_tokens=8)
     out = tl(torch.randn(3, 16, 4, 5))

@@ -83,6 +83,8 @@ class FiLMEfficientNet(nn.Module):
         self.to(memory_format=torch.channels_last)
 
     def train(self, mode: bool = True):
+        if mode and getattr(self, "batchnorm_folded", False):
+            raise RuntimeError("this encoder's BatchNorm was folded for inference; load the checkpoint again to train")
         super().train(mode)
         for m in self._frozen_modules:
             m.eval()
@@ -91,6 +93,26 @@ class FiLMEfficientNet(nn.Module):
                 if isinstance(m, nn.BatchNorm2d):
                     m.eval()
         return self
+
+    @torch.no_grad()
+    def fold_batchnorm(self) -> None:
+        """Inference only: fold every BatchNorm (its running statistics) into the convolution
+        before it, which then gets a bias, and drop the BatchNorm.  Same outputs (to float
+        rounding) for a third less encoder time on one CPU thread: a BatchNorm pass over each
+        feature map was ~2 ms of a frame's ~11 ms (benchmarks/latency.py).  Irreversible:
+        the encoder then refuses train()."""
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+        self.eval()
+        net = self.net
+        pairs = [(net, "_conv_stem", "_bn0"), (net, "_conv_head", "_bn1")]
+        for blk in net._blocks:
+            pairs += [(blk, "_expand_conv", "_bn0"), (blk, "_depthwise_conv", "_bn1"), (blk, "_project_conv", "_bn2")]
+        for owner, conv, bn in pairs:
+            if isinstance(getattr(owner, bn, None), nn.BatchNorm2d):
+                setattr(owner, conv, fuse_conv_bn_eval(getattr(owner, conv), getattr(owner, bn)))
+                setattr(owner, bn, nn.Identity())
+        self._frozen_modules = []
+        self.batchnorm_folded = True
 
     def _drop_rate(self, idx: int) -> float:
         rate = self.net._global_params.drop_connect_rate or 0.0
