@@ -70,10 +70,12 @@ def main() -> None:
     ap.add_argument("--backend", choices=("mujoco", "kinematic"), default="mujoco")
     ap.add_argument("--watch-target", type=float, default=0.0, metavar="DEG",
                     help="ExpertConfig.watch_target in degrees (0 = face along the path)")
+    ap.add_argument("--stop-track-gain", type=float, default=0.0, metavar="PER_S",
+                    help="ExpertConfig.stop_track_gain: stop tracks the ball's sideways offset (0 = intercept)")
     a = ap.parse_args()
     if not 0.0 <= a.watch_target <= 90.0:  # as germ collect: more would walk backwards
         ap.error(f"--watch-target must be in [0, 90] degrees, got {a.watch_target}")
-    expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target))
+    expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),

@@ -90,6 +90,7 @@ class CollectConfig:
                                        # long (the policy's 6-tick image history); 0 = fully privileged
     watch_target_deg: float = 0.0      # > 0: the expert crab-walks facing its target when its path
                                        # turns at most this far from it (ExpertConfig.watch_target)
+    stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -120,6 +121,8 @@ class CollectConfig:
             raise ValueError(f"label_memory_s must be >= 0, got {self.label_memory_s}")
         if not 0.0 <= self.watch_target_deg <= 90.0:
             raise ValueError(f"watch_target_deg must be in [0, 90] (more would walk backwards), got {self.watch_target_deg}")
+        if not (self.stop_track_gain >= 0 and math.isfinite(self.stop_track_gain)):
+            raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -167,7 +170,8 @@ def plan(cfg: CollectConfig) -> list[Job]:
 def make_expert(scene, cfg: CollectConfig, **overrides):
     """The privileged expert with this collection's options."""
     from quard_sim.tasks.expert import Expert, ExpertConfig
-    return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg), **overrides))
+    return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
+                                      stop_track_gain=cfg.stop_track_gain, **overrides))
 
 
 class ExpertDriver:
@@ -500,6 +504,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--watch-target", type=float, default=d.watch_target_deg, metavar="DEG",
                     help="the expert walks crabwise facing its target while its path turns at most DEG "
                          "from it (0 = it faces along its path; ExpertConfig.watch_target)")
+    ap.add_argument("--stop-track-gain", type=float, default=d.stop_track_gain, metavar="PER_S",
+                    help="stop: the expert holds its heading and steps towards the ball's sideways offset at "
+                         "this gain (ExpertConfig.stop_track_gain; 0 = it intercepts the ball's roll)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -519,7 +526,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
-                   watch_target_deg=a.watch_target, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

@@ -67,6 +67,7 @@ class EvalConfig:
     ros: bool = False
     latency_ms: float = 0.0                # in-process: apply each decision this late (sim time)
     ros_rtf: float = 1.0                   # --ros: the simulator's real-time factor (0 = as fast as it can)
+    smooth_bins: int = 0                   # in-process: decode the best window of 2s+1 bins (GermModel._argmax)
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -110,12 +111,12 @@ def plan(cfg: EvalConfig) -> list[EvalEpisode]:
 _DRIVER = {}
 
 
-def _policy(checkpoint: str):
+def _policy(checkpoint: str, smooth_bins: int = 0):
     if "policy" not in _DRIVER:          # loaded once per worker process
         import torch
         from germ_policy.policies.germ.modeling_germ import GermPolicy
         torch.set_num_threads(1)
-        _DRIVER["policy"] = GermPolicy.load(checkpoint)
+        _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins)
     return _DRIVER["policy"]
 
 
@@ -151,7 +152,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         def act(state):
             return expert.act(state)
     else:
-        policy = _policy(cfg.checkpoint)
+        policy = _policy(cfg.checkpoint, cfg.smooth_bins)
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size)))
         runtime.set_instruction(scene.instruction)
 
@@ -246,11 +247,12 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     summary = summarise(results)
     label = cfg.checkpoint if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
-            "latency_ms": cfg.latency_ms, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
+            "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
-             f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}, {wall_s:.0f} s wall", "",
+             f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}"
+             f"{f', bins smoothed over {2 * cfg.smooth_bins + 1}' if cfg.smooth_bins else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -324,6 +326,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--latency-ms", type=float, default=0.0,
                     help="in-process: apply each command this many ms of sim time after its camera frame "
                          "(as a node graph does; 0 = at once, as the training bags were recorded)")
+    ap.add_argument("--smooth-bins", type=int, default=0,
+                    help="in-process: each dim takes the centre of its best window of 2N+1 neighbouring bins "
+                         "(mean Q, or probability) instead of its best single bin (0 = plain argmax)")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -335,10 +340,13 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
         ap.error("--latency-ms is for in-process runs; the node graph has its own latency")
+    if a.smooth_bins < 0 or (a.smooth_bins and a.ros):
+        ap.error("--smooth-bins must be >= 0, and is for in-process runs")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
                       workers=a.workers,
-                      videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf)
+                      videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
+                      smooth_bins=a.smooth_bins)
 
 
 def main(argv=None) -> int:

@@ -199,3 +199,26 @@ def test_checkpoints_without_an_action_order_load_in_command_order():
     assert GermConfig.from_dict(d).action_order == tuple(range(12))
     with pytest.raises(ValueError, match="permutation"):
         small_config("germ", action_order=[0] * 12)
+
+
+@pytest.mark.parametrize("model_name", ["germ", "rt1"])
+def test_smoothed_decoding_prefers_a_plateau_to_a_lone_spike(model_name):
+    model = GermModel(small_config(model_name)).eval()
+    K = model.config.num_bins
+    vx = 1                                   # decode position of vx (terminate decodes first)
+    logits = torch.full((1, K), -3.0)
+    logits[0, 40] = 3.0                      # a lone spike
+    logits[0, 121:126] = 2.5                 # a plateau (5 bins) of slightly lower ones
+    assert model._argmax(logits, vx).item() == 40
+    assert model._argmax(logits, vx, smooth_bins=2).item() == 123
+    # Invalid bins are never chosen: terminate (decode position 0) takes only its two bins.
+    term = torch.full((1, K), 5.0)
+    term[0, 0], term[0, K - 1] = -1.0, 0.0
+    assert model._argmax(term, 0, smooth_bins=3).item() == K - 1
+    # The option reaches the decoder through the policy, and 0 is the plain argmax.
+    images, text, _ = random_batch(model.config, frames=6)
+    tokens = model.frame_tokens(images[:1], text[:1])
+    plain, _ = model.greedy_decode(tokens)
+    torch.testing.assert_close(model.greedy_decode(tokens, smooth_bins=0)[0], plain)
+    with pytest.raises(ValueError, match="smooth_bins"):
+        GermPolicy(model, smooth_bins=-1)

@@ -233,3 +233,30 @@ def test_watching_expert_walks_sideways_at_most_as_fast_as_the_legs_allow():
     assert math.degrees(math.atan2(vy_b, vx_b)) == pytest.approx(70)       # the direction is kept
     vx_w, vy_w, _ = expert._crab(st, -d, 1.0, 0.0)                          # path behind: turn first
     assert vx_w == vy_w == 0.0
+
+
+def test_tracking_stop_expert_steps_to_the_side_the_ball_is_on_and_holds_its_heading():
+    """stop_track_gain: the sidestep follows where the ball is now (one frame tells it), not
+    where the ball will be; the heading found when first facing the ball is kept."""
+    cfg = ExpertConfig(stop_track_gain=2.0)
+    stopped = tracked = 0
+    for seed in range(10):
+        scene = make_scene("stop", seed)
+        world, expert, check = KinematicWorld(scene), Expert(scene, cfg), TaskCheck(scene)
+        while True:
+            st = world.task_state()
+            cmd = expert.act(st)
+            st.terminate = bool(cmd[I["terminate"]] > 0.5)
+            if (out := check.update(st)).done:
+                break
+            if expert.phase == "track":
+                tracked += 1
+                side = -math.sin(st.yaw) * (st.ball_xy[0] - st.base_xy[0]) + math.cos(st.yaw) * (st.ball_xy[1] - st.base_xy[1])
+                if abs(side) > 0.05:   # the ball clearly left or right of the robot's axis
+                    assert np.sign(cmd[I["vy"]]) == np.sign(side), (seed, side, cmd[I["vy"]])
+                assert abs(math.remainder(st.yaw - expert.hold_yaw, math.tau)) < math.radians(10)
+                assert abs(cmd[I["vx"]]) < 1e-9
+            world.step(cmd, 0.2)
+        stopped += out.status == Status.SUCCESS
+    assert tracked > 50
+    assert stopped >= 6     # more than standing still stops (test_standing_still_rarely_stops_the_ball)

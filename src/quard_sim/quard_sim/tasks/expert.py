@@ -98,6 +98,12 @@ class ExpertConfig:
     brace_time: float = 1.0         # s, on the ball's line this long before it arrives: stand still,
                                     # since stepping or turning legs kick the ball away
     k_place: float = 1.5            # 1/s, sideways placement gain when stepping onto the ball's line
+    # > 0: stop tracks instead of intercepting: once it faces the rolling ball it holds that
+    # heading and steps sideways at this gain (1/s) times the ball's sideways offset in the body
+    # frame, which one camera frame shows (where the ball is left or right of centre).  The
+    # interception goes where the ball *will be*, which only the ball's drift over the image
+    # history tells, and policies trained on it picked the side at chance.  0: intercept.
+    stop_track_gain: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -132,6 +138,7 @@ class Expert:
         self.done = False
         self.seen = False
         self.last_in_view = -math.inf   # sim time the target was last inside the camera's view
+        self.hold_yaw: float | None = None  # stop_track_gain: the heading held while tracking
         self.phase = "start"
 
     # ------------------------------------------------------------------ public
@@ -280,6 +287,8 @@ class Expert:
             dist = float(np.linalg.norm(d))
             goal = pos + d / max(dist, 1e-9) * max(0.0, dist - self.scene.cfg.ball_radius - self.cfg.nose + self.cfg.ball_contact_push)
             return (*self._toward(pos, goal, cap=min(self.v_max, 0.3)), wz)
+        if self.cfg.stop_track_gain > 0:
+            return self._stop_track(s, b, wz)
         # Intercept: get onto the ball's line where it passes closest, and wait there facing it.
         # If that point is not reachable in time (or lies behind the ball), take the first point
         # further along the roll that is.
@@ -297,6 +306,20 @@ class Expert:
                 goal = p
                 break
         return (*self._toward(pos, goal, cap=self.v_max), wz)
+
+    def _stop_track(self, s: TaskState, ball, face_wz: float) -> tuple[float, float, float]:
+        """Face the ball once, then hold that heading and step sideways towards where it is."""
+        if self.hold_yaw is None:
+            if face_wz != 0.0:                         # not yet facing it (within face_tol)
+                self.phase = "face"
+                return 0.0, 0.0, face_wz
+            self.hold_yaw = s.yaw
+        self.phase = "track"
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        d = np.asarray(ball) - np.asarray(s.base_xy)
+        side = -sn * d[0] + c * d[1]                   # the ball's offset to the robot's left, m
+        vy = float(np.clip(self.cfg.stop_track_gain * side, -self.v_max, self.v_max))
+        return -sn * vy, c * vy, self._turn(wrap(self.hold_yaw - s.yaw))
 
     def _toward(self, pos, goal, cap: float) -> tuple[float, float]:
         """World velocity straight at ``goal``, slowing down close to it (holonomic)."""

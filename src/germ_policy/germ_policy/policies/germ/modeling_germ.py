@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
+import torch.nn.functional as F
 from torch import nn
 
 from ... import action_tokenizer
@@ -209,22 +210,35 @@ class GermModel(nn.Module):
         return self.head(h[:, -1])
 
     @torch.no_grad()
-    def greedy_decode(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K])."""
+    def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K]).
+        ``smooth_bins`` > 0: each dim takes the best window of 2 * smooth_bins + 1 neighbouring bins
+        (its centre), see ``_argmax``."""
         D = self.config.action_dims
         h, _, cache = self.decoder(self._prefix(tokens))
         logits = [self.head(h[:, -1])]
-        bins = [self._argmax(logits[-1], 0)]
+        bins = [self._argmax(logits[-1], 0, smooth_bins)]
         for i in range(1, D):
             x = self._action_inputs(bins[-1][:, None], range(i - 1, i))
             h, _, cache = self.decoder(x, cache)
             logits.append(self.head(h[:, -1]))
-            bins.append(self._argmax(logits[-1], i))
+            bins.append(self._argmax(logits[-1], i, smooth_bins))
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
 
-    def _argmax(self, logits: torch.Tensor, dim: int) -> torch.Tensor:
-        """Best valid bin of decode dim ``dim`` (terminate: bin 0 or the last one)."""
-        return logits.masked_fill(~self.valid_bins[dim].to(logits.device), float("-inf")).argmax(dim=-1)
+    def _argmax(self, logits: torch.Tensor, dim: int, smooth_bins: int = 0) -> torch.Tensor:
+        """Best valid bin of decode dim ``dim`` (terminate: bin 0 or the last one).
+
+        With ``smooth_bins`` = s > 0 the score of a bin is the mean, over it and its s neighbours
+        on each side, of Q = sigmoid(logit) (Q-learning) or of the probability (imitation): bins
+        are ordered values, and a lone high bin among low neighbours is more likely the head's
+        noise than a better command.  Invalid bins count 0 and are never chosen."""
+        valid = self.valid_bins[dim].to(logits.device)
+        if smooth_bins > 0:
+            score = logits.sigmoid() if self.config.use_q_learning else logits.softmax(dim=-1)
+            score = F.avg_pool1d(score.masked_fill(~valid, 0.0)[:, None], 2 * smooth_bins + 1, stride=1,
+                                 padding=smooth_bins, count_include_pad=True)[:, 0]
+            return score.masked_fill(~valid, -1.0).argmax(dim=-1)
+        return logits.masked_fill(~valid, float("-inf")).argmax(dim=-1)
 
     # ---- command order <-> decode order (config.action_order) ----
     def to_decode_order(self, actions: torch.Tensor) -> torch.Tensor:
@@ -303,8 +317,12 @@ class GermPolicy:
     5 Hz with a 6-frame history each tick encodes only the new frame.
     """
 
-    def __init__(self, model: GermModel, text_encoder=None, device: str = "cpu", token_cache_size: int = 64):
+    def __init__(self, model: GermModel, text_encoder=None, device: str = "cpu", token_cache_size: int = 64,
+                 smooth_bins: int = 0):
         from ...modules.text_encoder import TextEncoder
+        if smooth_bins < 0:
+            raise ValueError(f"smooth_bins must be >= 0, got {smooth_bins}")
+        self.smooth_bins = smooth_bins  # GermModel._argmax
         self.model = model.to(device).eval()
         # The policy only decides: BatchNorm folded into the convolutions (a third less
         # encoder time on CPU).  The model is the policy's from here on; it refuses train().
@@ -318,8 +336,8 @@ class GermPolicy:
         self._cache_size = token_cache_size
 
     @classmethod
-    def load(cls, checkpoint: str | Path, device: str = "cpu", text_encoder=None) -> "GermPolicy":
-        return cls(load_pretrained(resolve_checkpoint(checkpoint)), text_encoder, device)
+    def load(cls, checkpoint: str | Path, device: str = "cpu", text_encoder=None, smooth_bins: int = 0) -> "GermPolicy":
+        return cls(load_pretrained(resolve_checkpoint(checkpoint)), text_encoder, device, smooth_bins=smooth_bins)
 
     @property
     def history(self) -> int:
@@ -368,6 +386,6 @@ class GermPolicy:
                     self._tokens.popitem(last=False)
             self._tokens.move_to_end(key)
             toks.append(self._tokens[key])
-        bins, _ = self.model.greedy_decode(torch.stack(toks)[None])
+        bins, _ = self.model.greedy_decode(torch.stack(toks)[None], self.smooth_bins)
         bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
         return bins, action_tokenizer.decode(bins)
