@@ -243,3 +243,16 @@ def test_watch_target_reaches_every_expert_of_a_collection(tmp_path):
         assert driver(scene, job, cfg).expert.cfg.watch_target == pytest.approx(math.radians(80))
     with pytest.raises(ValueError, match="walk backwards"):
         replace(cfg, watch_target_deg=120).check()
+
+
+def test_stop_track_gain_reaches_every_expert_of_a_collection(tmp_path):
+    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
+    from quard_sim.tasks.scenes import make_scene
+
+    cfg = parse_args(["--stop-track-gain", "2", "--families", "stop", "--out", str(tmp_path)])
+    assert cfg.check().stop_track_gain == 2 and parse_args([]).stop_track_gain == 0
+    scene, job = make_scene("stop", 5), Job(0, "stop", 5)
+    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
+        assert driver(scene, job, cfg).expert.cfg.stop_track_gain == 2
+    with pytest.raises(ValueError, match="stop_track_gain"):
+        replace(cfg, stop_track_gain=float("nan")).check()
