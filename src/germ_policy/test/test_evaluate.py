@@ -83,9 +83,10 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
     f = tmp_path / "one.jsonl"
     f.write_text(json.dumps({"family": "go_to", "seed": 3, "timeout": 1.0}) + "\n")
     cfg = ev.EvalConfig(driver="policy", checkpoint=str(ckpt), episodes_file=str(f), workers=1, videos=0,
-                        out=tmp_path / "out")
+                        out=tmp_path / "out", smooth_bins=2)
     summary = ev.evaluate(cfg, progress=False)
     assert summary["episodes"] == 1
+    assert ev._DRIVER["policy"].smooth_bins == 2   # --smooth-bins reaches the decoder
     result = json.loads((tmp_path / "out" / "results.json").read_text())["results"][0]
     assert result["status"] in ("timeout", "failure")
     # 5 Hz over ~1 s: about 5 decisions; each new decision shifts the history by exactly one frame
@@ -102,6 +103,8 @@ def test_plan_cycles_the_given_gait_words():
 def test_latency_option_is_bounded_and_in_process_only():
     from germ_policy.evaluate import parse_args
     assert parse_args(["--driver", "expert", "--latency-ms", "100"]).latency_ms == 100.0
-    for bad in (["--latency-ms", "200"], ["--latency-ms", "-1"], ["--latency-ms", "50", "--ros"]):
+    assert parse_args(["--driver", "expert", "--smooth-bins", "3"]).smooth_bins == 3
+    for bad in (["--latency-ms", "200"], ["--latency-ms", "-1"], ["--latency-ms", "50", "--ros"],
+                ["--smooth-bins", "-1"], ["--smooth-bins", "2", "--ros"]):
         with pytest.raises(SystemExit):
             parse_args(["--driver", "expert", *bad])
