@@ -98,9 +98,8 @@ class FiLMEfficientNet(nn.Module):
     def fold_batchnorm(self) -> None:
         """Inference only: fold every BatchNorm (its running statistics) into the convolution
         before it, which then gets a bias, and drop the BatchNorm.  Same outputs (to float
-        rounding) for a third less encoder time on one CPU thread: a BatchNorm pass over each
-        feature map was ~2 ms of a frame's ~11 ms (benchmarks/latency.py).  Irreversible:
-        the encoder then refuses train()."""
+        rounding), ~15 % less encoder time on one CPU thread (a frame's frozen features 12.1 ->
+        10.3 ms; 5-6 % of a whole decision).  Irreversible: the encoder then refuses train()."""
         from torch.nn.utils.fusion import fuse_conv_bn_eval
         self.eval()
         net = self.net

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
 import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
 from torch import nn
 
 from ... import action_tokenizer
@@ -229,9 +229,11 @@ class GermModel(nn.Module):
         """Best valid bin of decode dim ``dim`` (terminate: bin 0 or the last one).
 
         With ``smooth_bins`` = s > 0 the score of a bin is the mean, over it and its s neighbours
-        on each side, of Q = sigmoid(logit) (Q-learning) or of the probability (imitation): bins
-        are ordered values, and a lone high bin among low neighbours is more likely the head's
-        noise than a better command.  Invalid bins count 0 and are never chosen."""
+        on each side, of Q = sigmoid(logit) (Q-learning) or of the probability (imitation), on
+        the idea that a lone high bin among low neighbours is the head's noise.  Measured wrong
+        for the Q-head: the conservative term makes the data's bin exactly such a spike, and
+        s = 3 halved the checkpoint's success (docs/results.md).  Invalid bins count 0 and are
+        never chosen."""
         valid = self.valid_bins[dim].to(logits.device)
         if smooth_bins > 0:
             score = logits.sigmoid() if self.config.use_q_learning else logits.softmax(dim=-1)
@@ -324,8 +326,8 @@ class GermPolicy:
             raise ValueError(f"smooth_bins must be >= 0, got {smooth_bins}")
         self.smooth_bins = smooth_bins  # GermModel._argmax
         self.model = model.to(device).eval()
-        # The policy only decides: BatchNorm folded into the convolutions (a third less
-        # encoder time on CPU).  The model is the policy's from here on; it refuses train().
+        # The policy only decides: BatchNorm folded into the convolutions (5-6 % less decision
+        # time on CPU).  The model is the policy's from here on; it refuses train().
         self.model.encoder.fold_batchnorm()
         # The per-frame token cache below already skips repeated frames; the trainer's
         # frozen-feature cache would only grow without bound in a long-running node.
