@@ -23,7 +23,8 @@ the target is in the image history and the privileged behaviour below follows.  
 image memory is searched for again.
 
 With ``watch_target`` the expert walks its go_to / go_avoid / go_through paths crabwise,
-facing the target, so that what it walks towards stays in the camera's view.
+facing the target, so that what it walks towards stays in the camera's view.  With
+``stop_track_gain`` stop steps towards where the ball is now instead of intercepting it.
 
 Speed word -> cruise speed and turn rate (vocabulary.SPEED_WORDS / TURN_RATES);
 gait word -> theta1..3 (command_space.GAITS).  terminate = 1 once the
