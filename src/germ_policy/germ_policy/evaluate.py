@@ -14,10 +14,14 @@ In-process by default (fast, several workers); ``--ros`` runs the same
 episodes through the real node graph (sim_node, locomotion_node,
 policy_node) instead.  ``--episodes-file`` takes JSON lines
 ``{"family": ..., "seed": ..., "instruction": ..., "target": ..., "scene": {SceneConfig overrides}}``
-so anyone can evaluate on their own phrasings and objects.
+so anyone can evaluate on their own phrasings and objects.  ``--scenes-from BAGS``
+re-runs the scenes of recorded episodes (family, seed and gait word from each bag's
+metadata; checked to regenerate the recorded instruction): a policy's success on the
+scenes it was trained on, beside the held-out seeds, tells fitting from generalising.
 
     germ eval --checkpoint checkpoints/germ_tiny --episodes 20 --split seen
     germ eval --driver expert --families go_to stop --episodes 5
+    germ eval --checkpoint checkpoints/germ_tiny --scenes-from bags/demo --episodes 20
 """
 from __future__ import annotations
 
@@ -60,6 +64,7 @@ class EvalConfig:
     seed: int = 1_000_000                  # far from the training seeds of `germ collect`
     split: str = "seen"
     episodes_file: str = ""
+    scenes_from: tuple[str, ...] = ()      # bag folders: re-run their episodes' scenes (first N per family)
     gaits: tuple[str, ...] = ()            # gait words to cycle through; () = drawn per scene
     workers: int = 2
     videos: int = 5
@@ -98,9 +103,52 @@ def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
     return episodes
 
 
+def scenes_from_bags(folders, families=FAMILIES, per_family: int = 10) -> list[EvalEpisode]:
+    """The scenes of the episodes recorded in ``folders``: the first ``per_family`` (by seed) of
+    each family.  A bag's metadata holds family, seed and instruction; the gait word (which
+    `germ collect --gaits` may have replaced) and the split follow from the instruction.  Each
+    scene is regenerated and must give the recorded instruction, or the bag was recorded with
+    other scene settings and is refused.  Unreadable bags are skipped with a message."""
+    from germ_policy.data.episode_bag import BagError, EpisodeBagReader, list_episode_bags
+    from quard_sim.tasks.instructions import InstructionError, parse
+    from quard_sim.tasks.scenes import episode_scene
+
+    metas, skipped = [], []
+    for path in list_episode_bags(folders):
+        try:
+            r = EpisodeBagReader(path)
+        except BagError as err:
+            skipped.append(str(err))
+            continue
+        r.close()
+        if r.meta.family in families:
+            metas.append((r.meta.seed, path, r.meta))
+    for msg in skipped:
+        print(f"germ eval: skipping {msg}", file=sys.stderr)
+    episodes, taken = [], {f: 0 for f in families}
+    for seed, path, meta in sorted(metas, key=lambda m: (families.index(m[2].family), m[0])):
+        if taken[meta.family] >= per_family:
+            continue
+        try:
+            spec = parse(meta.instruction)
+        except InstructionError as err:
+            raise ValueError(f"{path.name}: its instruction cannot be parsed: {err}") from err
+        regenerated = episode_scene(meta.family, seed, split=spec.split, gait=spec.gait).instruction
+        if regenerated != meta.instruction:
+            raise ValueError(f"{path.name}: seed {seed} gives the scene {regenerated!r}, the bag recorded "
+                             f"{meta.instruction!r} (recorded with other scene settings?)")
+        episodes.append(EvalEpisode(family=meta.family, seed=seed, split=spec.split, gait=spec.gait))
+        taken[meta.family] += 1
+    if not episodes:
+        raise ValueError(f"no episode bags of the families {', '.join(families)} in {', '.join(map(str, folders))}")
+    return episodes
+
+
 def plan(cfg: EvalConfig) -> list[EvalEpisode]:
     if cfg.episodes_file:
         return load_episodes_file(cfg.episodes_file)
+    if cfg.scenes_from:
+        return scenes_from_bags(cfg.scenes_from, cfg.families, cfg.episodes)
     split = SPLIT_ALIASES[cfg.split]
     return [EvalEpisode(family=f, seed=cfg.seed + i, split=split,
                         gait=cfg.gaits[i % len(cfg.gaits)] if cfg.gaits else "")
@@ -315,6 +363,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--seed", type=int, default=1_000_000)
     ap.add_argument("--split", choices=sorted(SPLIT_ALIASES), default="seen")
     ap.add_argument("--episodes-file", default="", help="JSON lines of episodes to run instead")
+    ap.add_argument("--scenes-from", nargs="+", default=[], metavar="BAGS",
+                    help="re-run the scenes of the episodes in these bag folders (the first --episodes per "
+                         "family by seed; e.g. a model's training data)")
     ap.add_argument("--gaits", nargs="+", default=[], help="gait words to cycle through (default: drawn)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--videos", type=int, default=5, help="write videos of the first N episodes")
@@ -334,6 +385,8 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--checkpoint is required with --driver policy")
     if a.episodes < 1:
         ap.error("--episodes must be >= 1")
+    if a.scenes_from and (a.episodes_file or a.gaits):
+        ap.error("--scenes-from takes each scene's gait word from its bag: not with --episodes-file or --gaits")
     if not 0 <= a.latency_ms < 200:
         ap.error("--latency-ms must be in [0, 200) (one 5 Hz policy period)")
     if a.ros_rtf < 0:
@@ -344,6 +397,7 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--smooth-bins must be >= 0, and is for in-process runs")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
+                      scenes_from=tuple(a.scenes_from),
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins)

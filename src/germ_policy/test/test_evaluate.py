@@ -108,3 +108,34 @@ def test_latency_option_is_bounded_and_in_process_only():
                 ["--smooth-bins", "-1"], ["--smooth-bins", "2", "--ros"]):
         with pytest.raises(SystemExit):
             parse_args(["--driver", "expert", *bad])
+
+
+def test_scenes_from_bags_rerun_the_recorded_scenes_first_n_per_family(tmp_path, capsys):
+    from episode_fixtures import write_episode
+    from quard_sim.tasks.scenes import episode_scene
+
+    def record(name, family, seed, gait, instruction=None):
+        scene = episode_scene(family, seed, gait=gait)
+        return write_episode(tmp_path / "bags", name, family=family, seed=seed,
+                             instruction=instruction or scene.instruction, seconds=0.4)
+
+    record("a", "stop", 12, "bounding")
+    record("b", "stop", 3, "trotting")
+    record("c", "stop", 7, "pacing")
+    record("d", "go_to", 5, "bounding")
+    broken = record("e", "go_to", 1, "trotting")
+    (mcap,) = broken.glob("*.mcap")
+    mcap.write_bytes(mcap.read_bytes()[:-100])          # truncated: skipped, said so
+    eps = ev.scenes_from_bags([tmp_path / "bags"], families=("go_to", "stop"), per_family=2)
+    assert [(e.family, e.seed, e.gait) for e in eps] == [("go_to", 5, "bounding"), ("stop", 3, "trotting"),
+                                                         ("stop", 7, "pacing")]
+    assert "skipping" in capsys.readouterr().err
+    # the plan of `germ eval --scenes-from` is the same, and the gaits option is refused beside it
+    cfg = ev.parse_args(["--driver", "expert", "--scenes-from", str(tmp_path / "bags"), "--episodes", "1"])
+    assert [(e.family, e.seed) for e in ev.plan(cfg)][:2] == [("go_to", 5), ("stop", 3)]
+    with pytest.raises(SystemExit):
+        ev.parse_args(["--driver", "expert", "--scenes-from", "x", "--gaits", "trotting"])
+    # a bag whose seed does not give its instruction was recorded with other scene settings
+    record("f", "go_to", 2, "trotting", instruction=episode_scene("go_to", 9).instruction)
+    with pytest.raises(ValueError, match="f: seed 2 gives the scene"):
+        ev.scenes_from_bags([tmp_path / "bags"], families=("go_to",), per_family=5)
