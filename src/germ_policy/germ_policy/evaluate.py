@@ -113,22 +113,21 @@ def scenes_from_bags(folders, families=FAMILIES, per_family: int = 10) -> list[E
     from quard_sim.tasks.instructions import InstructionError, parse
     from quard_sim.tasks.scenes import episode_scene
 
-    metas, skipped = [], []
+    metas = []
     for path in list_episode_bags(folders):
         try:
             r = EpisodeBagReader(path)
         except BagError as err:
-            skipped.append(str(err))
+            print(f"germ eval: skipping {err}", file=sys.stderr)
             continue
         r.close()
         if r.meta.family in families:
-            metas.append((r.meta.seed, path, r.meta))
-    for msg in skipped:
-        print(f"germ eval: skipping {msg}", file=sys.stderr)
+            metas.append((path, r.meta))
     episodes, taken = [], {f: 0 for f in families}
-    for seed, path, meta in sorted(metas, key=lambda m: (families.index(m[2].family), m[0])):
+    for path, meta in sorted(metas, key=lambda m: (families.index(m[1].family), m[1].seed)):
         if taken[meta.family] >= per_family:
             continue
+        seed = meta.seed
         try:
             spec = parse(meta.instruction)
         except InstructionError as err:
