@@ -5,6 +5,7 @@
     python benchmarks/expert.py --gaits trotting       # only the gait the controller walks reliably
     python benchmarks/expert.py --backend kinematic    # the planner alone, without legs (seconds)
     python benchmarks/expert.py --watch-target 80      # crab-walk facing the target (ExpertConfig.watch_target)
+    python benchmarks/expert.py --avoid-margin 0.2     # more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
 
 Episode i of a family uses seed --seed + i, gait word gaits[i % G] and speed
 word speeds[(i + i // L) % S] (G gaits, S speeds, L = lcm(G, S)), so that every gait and
@@ -32,6 +33,7 @@ from quard_sim.tasks.episode_trace import HALF_FOV
 from quard_sim.tasks.expert import Expert, ExpertConfig
 from quard_sim.tasks.instructions import render, with_words
 from quard_sim.tasks.scenes import make_scene
+from quard_sim.tasks.episode_trace import obstacle_clearance
 from quard_sim.tasks.success import Status, TaskCheck, bearing
 
 I = cs.INDEX
@@ -72,10 +74,15 @@ def main() -> None:
                     help="ExpertConfig.watch_target in degrees (0 = face along the path)")
     ap.add_argument("--stop-track-gain", type=float, default=0.0, metavar="PER_S",
                     help="ExpertConfig.stop_track_gain: stop tracks the ball's sideways offset (0 = intercept)")
+    ap.add_argument("--avoid-margin", type=float, default=0.0, metavar="M",
+                    help="ExpertConfig.avoid_margin: metres more room round go_avoid's obstacle (0 = default)")
     a = ap.parse_args()
     if not 0.0 <= a.watch_target <= 90.0:  # as germ collect: more would walk backwards
         ap.error(f"--watch-target must be in [0, 90] degrees, got {a.watch_target}")
-    expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain)
+    if not (0.0 <= a.avoid_margin <= 1.0):
+        ap.error(f"--avoid-margin must be in [0, 1] m, got {a.avoid_margin}")
+    expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain,
+                              avoid_margin=a.avoid_margin)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),
@@ -109,12 +116,15 @@ def main() -> None:
         in_view = np.array([abs(bearing(st, st.ball_xy if family == "stop" else scene.target.xy)) <= HALF_FOV
                             for st, _ in ticks])
         walking_seen = (v_cmd > 0.1) & (np.cumsum(in_view) > 0)
+        gaps = [obstacle_clearance(scene, st.base_xy) for st, _ in ticks]
+        clearance = min(gaps) if gaps and gaps[0] is not None else np.nan
         ok += status == Status.SUCCESS
         rows.append(dict(family=family, seed=seed, gait=gait, speed=speed, status=status.name, detail=detail,
                          elapsed=elapsed, gait_match=bool(all(cs.gait_of(c) == V.GAIT_WORDS[gait] for c in cmds)),
                          v_cmd=float(v_cmd[moving].mean()) if moving.any() else np.nan,
                          v_meas=float(v_meas[moving].mean()) if moving.any() else np.nan,
-                         walk_ticks=int(walking_seen.sum()), walk_out_of_view=int((walking_seen & ~in_view).sum())))
+                         walk_ticks=int(walking_seen.sum()), walk_out_of_view=int((walking_seen & ~in_view).sum()),
+                         clearance=clearance))
         bar.set_postfix(success=f"{ok / n:.0%}")
     wall = time.perf_counter() - t0
 
@@ -156,6 +166,10 @@ def main() -> None:
         speed_cmd[s] = float(np.mean([r["v_cmd"] for r in rs])) if rs else float("nan")
         speed_meas[s] = float(np.mean([r["v_meas"] for r in rs])) if rs else float("nan")
         print(f"{s:<10} {speed_cmd[s]:>8.2f} {speed_meas[s]:>13.2f}")
+    clear = [r["clearance"] for r in rows if np.isfinite(r["clearance"])]
+    if clear:   # go_avoid: how close the base centre came to the obstacle's surface
+        print(f"\ngo_avoid: closest approach of the base centre to the obstacle, median {np.median(clear):.2f} m, "
+              f"least {min(clear):.2f} m (the body's half width is ~0.15 m, half length ~0.33 m)")
     gait_match = 100.0 * np.mean([r["gait_match"] for r in rows])
     print(f"\ngait fields match the gait word in {gait_match:.1f} % of episodes (every command checked)")
 
@@ -173,6 +187,8 @@ def main() -> None:
         "episodes_per_family": a.episodes,
         "backend": a.backend,
         "watch_target_deg": a.watch_target,
+        "avoid_margin_m": a.avoid_margin,
+        "go_avoid_clearance_median_m": round(float(np.median(clear)), 3) if clear else None,
         "wall_s": round(wall, 1),
     })
     print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in figures.items()}))

@@ -91,6 +91,7 @@ class CollectConfig:
     watch_target_deg: float = 0.0      # > 0: the expert crab-walks facing its target when its path
                                        # turns at most this far from it (ExpertConfig.watch_target)
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
+    avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -123,6 +124,8 @@ class CollectConfig:
             raise ValueError(f"watch_target_deg must be in [0, 90] (more would walk backwards), got {self.watch_target_deg}")
         if not (self.stop_track_gain >= 0 and math.isfinite(self.stop_track_gain)):
             raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
+        if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
+            raise ValueError(f"avoid_margin must be in [0, 1] m, got {self.avoid_margin}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -171,7 +174,8 @@ def make_expert(scene, cfg: CollectConfig, **overrides):
     """The privileged expert with this collection's options."""
     from quard_sim.tasks.expert import Expert, ExpertConfig
     return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
-                                      stop_track_gain=cfg.stop_track_gain, **overrides))
+                                      stop_track_gain=cfg.stop_track_gain, avoid_margin=cfg.avoid_margin,
+                                      **overrides))
 
 
 class ExpertDriver:
@@ -507,6 +511,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--stop-track-gain", type=float, default=d.stop_track_gain, metavar="PER_S",
                     help="stop: the expert holds its heading and steps towards the ball's sideways offset at "
                          "this gain (ExpertConfig.stop_track_gain; 0 = it intercepts the ball's roll)")
+    ap.add_argument("--avoid-margin", type=float, default=d.avoid_margin, metavar="M",
+                    help="go_avoid: the expert's path keeps this many metres more from the obstacle "
+                         "(ExpertConfig.avoid_margin; 0 = the planner's default)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -526,7 +533,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
-                   watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
+                   avoid_margin=a.avoid_margin, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

@@ -283,6 +283,14 @@ def failure_table(results: list[dict]) -> list[str]:
                      f"{sum(r['status'] == 'failure' for r in rs)} | {100 * view:.0f}% | {dist:.2f} |")
     lines += ["", "Target in view: mean share of ticks with the target inside the head camera's view; "
               "min distance: median over the episodes of the closest approach to the target's surface."]
+    gaps = {ok: sorted(r["trace"]["obstacle_m"] for r in traced if "obstacle_m" in r["trace"] and r["success"] == ok)
+            for ok in (True, False)}
+    if gaps[True] or gaps[False]:
+        def med(xs):
+            return f"{xs[len(xs) // 2]:.2f} m ({len(xs)})" if xs else "-"
+        lines += ["", f"Obstacle (go_avoid): median closest approach of the base centre to its surface, "
+                  f"successes {med(gaps[True])}, failures {med(gaps[False])}; the body reaches ~0.15 m "
+                  f"sideways of that centre, ~0.33 m ahead."]
     return lines
 
 

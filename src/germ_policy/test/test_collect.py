@@ -256,3 +256,17 @@ def test_stop_track_gain_reaches_every_expert_of_a_collection(tmp_path):
         assert driver(scene, job, cfg).expert.cfg.stop_track_gain == 2
     with pytest.raises(ValueError, match="stop_track_gain"):
         replace(cfg, stop_track_gain=float("nan")).check()
+
+
+def test_avoid_margin_reaches_every_expert_of_a_collection(tmp_path):
+    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
+    from quard_sim.tasks.scenes import make_scene
+
+    cfg = parse_args(["--avoid-margin", "0.3", "--families", "go_avoid", "--out", str(tmp_path)])
+    assert cfg.check().avoid_margin == 0.3 and parse_args([]).avoid_margin == 0
+    scene, job = make_scene("go_avoid", 5), Job(0, "go_avoid", 5)
+    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
+        assert driver(scene, job, cfg).expert.cfg.avoid_margin == 0.3
+    for bad in (float("nan"), -0.1, 2.0):
+        with pytest.raises(ValueError, match="avoid_margin"):
+            replace(cfg, avoid_margin=bad).check()

@@ -60,6 +60,13 @@ def test_failure_table_tells_spinning_and_walking_off_apart():
     rows = ev.failure_table([ep("timeout", 0.9, 0.5, 0.7), ep("timeout", 0.1, 1.0, 9.0),
                              ep("timeout", 0.1, 1.0, 2.5), ep("success", 0.3, -0.4, 0.3), ep("failure", 0.2, 0.1, 0.1)])
     assert "| go_through | 1 | 3 | 1 | 1 | 1 | 20% | 0.50 |" in rows
+    assert not any("Obstacle" in r for r in rows)
+    avoid = [ep("success", 0.2, 0.3, 0.3, "go_avoid"), ep("failure", 0.2, 2.0, 2.0, "go_avoid"),
+             ep("failure", 0.2, 1.5, 1.5, "go_avoid")]
+    for r, gap in zip(avoid, (0.8, 0.1, 0.2)):
+        r["trace"]["obstacle_m"] = gap
+    note = [r for r in ev.failure_table(avoid) if r.startswith("Obstacle")]
+    assert len(note) == 1 and "successes 0.80 m (1), failures 0.20 m (2)" in note[0]
 
 
 def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch):

@@ -60,3 +60,15 @@ def test_the_stop_family_measures_to_the_ball_and_an_empty_trace_has_no_distance
     trace.add_tick(s, cmd())
     assert trace.summary()["min_dist_m"] == 5.0
     assert trace.summary()["in_view_frac"] == 0.0 and trace.summary()["first_seen_s"] is None
+
+
+def test_go_avoid_records_the_closest_approach_to_the_obstacle_and_go_to_none():
+    scene = make_scene("go_avoid", 3)
+    obs = scene.by_role("obstacle")[0]
+    trace = EpisodeTrace(scene)
+    for d in (2.0, 0.6, 1.2):                           # west of the obstacle, walking past it
+        trace.add_tick(at(obs.xy, d, 0.0), cmd(vx=0.5))
+    assert trace.summary()["obstacle_m"] == round(0.6 - obs.half, 2)
+    plain = EpisodeTrace(make_scene("go_to", 3))
+    plain.add_tick(TaskState(t=0.0, base_xy=(0.0, 0.0), yaw=0.0), cmd())
+    assert "obstacle_m" not in plain.summary()

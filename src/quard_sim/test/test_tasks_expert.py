@@ -78,6 +78,27 @@ def test_go_avoid_path_keeps_clear_of_the_obstacle():
         assert closest > obs.half + 0.3
 
 
+def test_avoid_margin_widens_the_berth_round_the_obstacle_only_in_go_avoid():
+    """avoid_margin: go_avoid's path passes further from the obstacle, still succeeding; the
+    tunnels' passage keeps the default inflation (a wider one would close it)."""
+    wider = ExpertConfig(avoid_margin=0.3)
+    gains = []
+    for seed in range(5):
+        s = make_scene("go_avoid", seed)
+        obs = s.by_role("obstacle")[0]
+        closest = []
+        for cfg in (None, wider):
+            out, _, states = rollout(s, cfg=cfg)
+            assert out.status == Status.SUCCESS, (seed, out.detail)
+            closest.append(min(math.dist(st.base_xy, obs.xy) for st in states))
+        gains.append(closest[1] - closest[0])
+    assert min(gains) > 0.05 and np.mean(gains) > 0.15
+    tunnel = make_scene("go_through", 0)
+    assert Expert(tunnel, wider)._planner(tunnel.objects).cfg == Expert(tunnel)._planner(tunnel.objects).cfg
+    out, _, _ = rollout(tunnel, cfg=wider)
+    assert out.status == Status.SUCCESS
+
+
 def test_same_seed_same_expert_trajectory():
     for family in ("stop", "go_through"):
         _, a, sa = rollout(make_scene(family, 11))

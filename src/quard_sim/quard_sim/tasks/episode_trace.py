@@ -7,6 +7,8 @@ A success rate says that episodes failed; this says how.  Fed every policy tick
 * ``spin_frac``     - share of ticks commanding a turn on the spot (|wz| > 0.2 rad/s, no walking)
 * ``first_seen_s``  - when the target first came into view (None: never)
 * ``min_dist_m`` / ``final_dist_m`` - distance from the target's surface (for stop: the ball's centre)
+* ``obstacle_m``    - go_avoid: closest approach of the base centre to the obstacle's surface
+  (the body reaches ~0.15 m sideways and ~0.33 m ahead of it)
 
 A timed-out episode with ``spin_frac`` near 1 and ``in_view_frac`` near the
 camera's share of a full turn (75 / 360) spun past its target again and again:
@@ -35,6 +37,12 @@ def turning_on_the_spot(commands) -> np.ndarray:
     return (np.hypot(c[..., i["vx"]], c[..., i["vy"]]) < WALK_V) & (np.abs(c[..., i["wz"]]) > SPIN_WZ)
 
 
+def obstacle_clearance(scene: Scene, xy) -> float | None:
+    """Distance from ``xy`` to the nearest obstacle's surface (its bounding circle); None without one."""
+    gaps = [math.dist(xy, o.xy) - o.half for o in scene.by_role("obstacle")]
+    return min(gaps) if gaps else None
+
+
 @dataclass
 class EpisodeTrace:
     scene: Scene
@@ -44,6 +52,7 @@ class EpisodeTrace:
     first_seen_s: float | None = None
     min_dist_m: float = math.inf
     final_dist_m: float = math.nan
+    obstacle_m: float | None = None
 
     def add(self, record) -> None:
         """One ``StepRecord`` (state, command, report) of ``Episode.run``."""
@@ -62,10 +71,14 @@ class EpisodeTrace:
         self.spinning += int(turning_on_the_spot(command))
         self.min_dist_m = min(self.min_dist_m, dist)
         self.final_dist_m = dist
+        gap = obstacle_clearance(self.scene, state.base_xy)
+        if gap is not None:
+            self.obstacle_m = gap if self.obstacle_m is None else min(self.obstacle_m, gap)
 
     def summary(self) -> dict:
         n = max(self.ticks, 1)
         return {"in_view_frac": round(self.in_view / n, 3), "spin_frac": round(self.spinning / n, 3),
                 "first_seen_s": self.first_seen_s,
                 "min_dist_m": round(self.min_dist_m, 2) if self.ticks else None,
-                "final_dist_m": round(self.final_dist_m, 2) if self.ticks else None}
+                "final_dist_m": round(self.final_dist_m, 2) if self.ticks else None,
+                **({"obstacle_m": round(self.obstacle_m, 2)} if self.obstacle_m is not None else {})}

@@ -33,7 +33,7 @@ family's success check (the expert keeps its own copy) says the task is done.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -105,6 +105,11 @@ class ExpertConfig:
     # interception goes where the ball *will be*, which only the ball's drift over the image
     # history tells, and policies trained on it picked the side at chance.  0: intercept.
     stop_track_gain: float = 0.0
+    # m added to the planner's inflation round go_avoid's obstacle only (tunnels and the other
+    # families keep the default: a wider inflation closes a tunnel's 0.9 m passage).  The policy
+    # touched the obstacle in half its failed go_avoid episodes, walking the expert's line past
+    # it with no room for its own error (docs/results.md, twenty-sixth session).  0: default.
+    avoid_margin: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -183,8 +188,10 @@ class Expert:
         return 0.0, 0.0, (0.0 if abs(err) < self.cfg.face_tol else self._turn(err))
 
     def _planner(self, objs: list[SceneObject]) -> GridPlanner:
-        sc = self.scene.cfg
-        return GridPlanner(obstacle_shapes(objs, sc.tunnel_depth, sc.tunnel_wall), self.cfg.planner)
+        sc, pc = self.scene.cfg, self.cfg.planner
+        if self.cfg.avoid_margin > 0 and self.scene.family == "go_avoid":
+            pc = replace(pc, robot_radius=pc.robot_radius + self.cfg.avoid_margin)
+        return GridPlanner(obstacle_shapes(objs, sc.tunnel_depth, sc.tunnel_wall), pc)
 
     def _follow(self, s: TaskState, path: list[tuple[float, float]]) -> tuple[float, float, float]:
         """Pure pursuit: walk forward towards a point ``lookahead`` further along the path."""
