@@ -1,6 +1,7 @@
 """germ collect: shards, reproducibility, labels, resume, and a worker killed mid-episode."""
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -231,42 +232,29 @@ def test_dart_options_scale_the_drift_and_set_the_delay():
             parse_args(["--driver", "dart", *bad])
 
 
-def test_watch_target_reaches_every_expert_of_a_collection(tmp_path):
-    import math
+# collect flag, its value, CollectConfig field, ExpertConfig field and value, family, bad values, error
+EXPERT_OPTIONS = [
+    ("--watch-target", "80", "watch_target_deg", "watch_target", math.radians(80), "go_avoid",
+     (120.0, -1.0), "walk backwards"),
+    ("--stop-track-gain", "2", "stop_track_gain", "stop_track_gain", 2.0, "stop", (float("nan"), -1.0),
+     "stop_track_gain"),
+    ("--avoid-margin", "0.3", "avoid_margin", "avoid_margin", 0.3, "go_avoid", (float("nan"), -0.1, 2.0),
+     "avoid_margin"),
+]
+
+
+@pytest.mark.parametrize("flag,value,field,expert_field,expected,family,bad,error", EXPERT_OPTIONS,
+                         ids=[o[0] for o in EXPERT_OPTIONS])
+def test_an_expert_option_reaches_every_expert_of_a_collection(tmp_path, flag, value, field, expert_field,
+                                                               expected, family, bad, error):
     from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
     from quard_sim.tasks.scenes import make_scene
 
-    cfg = parse_args(["--watch-target", "80", "--out", str(tmp_path)])
-    assert cfg.check().watch_target_deg == 80 and parse_args([]).watch_target_deg == 0
-    scene, job = make_scene("go_avoid", 5), Job(0, "go_avoid", 5)
+    cfg = parse_args([flag, value, "--families", family, "--out", str(tmp_path)])
+    assert getattr(cfg.check(), field) == float(value) and getattr(parse_args([]), field) == 0
+    scene, job = make_scene(family, 5), Job(0, family, 5)
     for driver in (ExpertDriver, PerturbedDriver, DartDriver):
-        assert driver(scene, job, cfg).expert.cfg.watch_target == pytest.approx(math.radians(80))
-    with pytest.raises(ValueError, match="walk backwards"):
-        replace(cfg, watch_target_deg=120).check()
-
-
-def test_stop_track_gain_reaches_every_expert_of_a_collection(tmp_path):
-    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
-    from quard_sim.tasks.scenes import make_scene
-
-    cfg = parse_args(["--stop-track-gain", "2", "--families", "stop", "--out", str(tmp_path)])
-    assert cfg.check().stop_track_gain == 2 and parse_args([]).stop_track_gain == 0
-    scene, job = make_scene("stop", 5), Job(0, "stop", 5)
-    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
-        assert driver(scene, job, cfg).expert.cfg.stop_track_gain == 2
-    with pytest.raises(ValueError, match="stop_track_gain"):
-        replace(cfg, stop_track_gain=float("nan")).check()
-
-
-def test_avoid_margin_reaches_every_expert_of_a_collection(tmp_path):
-    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
-    from quard_sim.tasks.scenes import make_scene
-
-    cfg = parse_args(["--avoid-margin", "0.3", "--families", "go_avoid", "--out", str(tmp_path)])
-    assert cfg.check().avoid_margin == 0.3 and parse_args([]).avoid_margin == 0
-    scene, job = make_scene("go_avoid", 5), Job(0, "go_avoid", 5)
-    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
-        assert driver(scene, job, cfg).expert.cfg.avoid_margin == 0.3
-    for bad in (float("nan"), -0.1, 2.0):
-        with pytest.raises(ValueError, match="avoid_margin"):
-            replace(cfg, avoid_margin=bad).check()
+        assert getattr(driver(scene, job, cfg).expert.cfg, expert_field) == pytest.approx(expected)
+    for b in bad:
+        with pytest.raises(ValueError, match=error):
+            replace(cfg, **{field: b}).check()
