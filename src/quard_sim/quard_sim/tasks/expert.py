@@ -107,8 +107,9 @@ class ExpertConfig:
     stop_track_gain: float = 0.0
     # m added to the planner's inflation round go_avoid's obstacle only (tunnels and the other
     # families keep the default: a wider inflation closes a tunnel's 0.9 m passage).  The policy
-    # touched the obstacle in half its failed go_avoid episodes, walking the expert's line past
-    # it with no room for its own error (docs/results.md, twenty-sixth session).  0: default.
+    # touched the obstacle in 15 of its 25 failed go_avoid episodes; trained on demos with 0.3 m
+    # more it touched it in 2 and spun in place instead (docs/results.md, twenty-sixth session).
+    # 0: the default.
     avoid_margin: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
