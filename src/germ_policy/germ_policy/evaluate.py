@@ -8,6 +8,9 @@ or the privileged expert as a reference) and writes, into ``--out``:
   spinning on the spot, share of ticks with the target in view, closest approach; from the
   per-episode ``trace`` of quard_sim.tasks.episode_trace, in-process runs only)
 * ``success.png``  - the same as a bar chart
+* ``episodes.jsonl`` - the episodes as run, an ``--episodes-file`` that runs exactly them again
+  (family, seed, gait word, split: a line with an ``instruction`` instead parses it and skips the
+  seed's draws of target, speed and gait, so the same seed gives another layout)
 * ``videos/``      - head camera beside a chase view for the first ``--videos`` episodes
 
 In-process by default (fast, several workers); ``--ros`` runs the same
@@ -102,6 +105,14 @@ def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
     if not episodes:
         raise ValueError(f"{path}: no episodes")
     return episodes
+
+
+def write_episodes_file(jobs: list[EvalEpisode], path: str | os.PathLike) -> None:
+    """The episodes as JSON lines that ``load_episodes_file`` reads back to the same episodes
+    (fields at their defaults left out)."""
+    default = dataclasses.asdict(EvalEpisode())
+    lines = [json.dumps({k: v for k, v in dataclasses.asdict(j).items() if v != default[k]}) for j in jobs]
+    Path(path).write_text("\n".join(lines) + "\n")
 
 
 def scenes_from_bags(folders, families=FAMILIES, per_family: int = 10) -> list[EvalEpisode]:
@@ -338,6 +349,7 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
     jobs = plan(cfg)
     out = Path(cfg.out)
     (out / "videos").mkdir(parents=True, exist_ok=True)
+    write_episodes_file(jobs, out / "episodes.jsonl")   # before running: a killed run can be re-run
     videos = [out / "videos" / f"{i:03d}_{j.family or 'instr'}_{j.seed}.mp4" if i < cfg.videos else None
               for i, j in enumerate(jobs)]
     t0 = time.monotonic()

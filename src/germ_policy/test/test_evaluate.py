@@ -18,6 +18,18 @@ def test_episodes_file_errors_name_the_line(tmp_path):
         ev.load_episodes_file(f)
 
 
+def test_the_episodes_as_run_are_written_as_a_file_that_runs_them_again(tmp_path):
+    cfg = ev.EvalConfig(families=("go_to", "stop"), episodes=3, gaits=("trotting", "bounding"), seed=40)
+    jobs = ev.plan(cfg)
+    ev.write_episodes_file(jobs, tmp_path / "episodes.jsonl")
+    assert ev.load_episodes_file(tmp_path / "episodes.jsonl") == jobs
+    assert '"instruction"' not in (tmp_path / "episodes.jsonl").read_text()   # the seed draws the scene
+    f = tmp_path / "mine.jsonl"
+    f.write_text(json.dumps({"family": "go_to", "seed": 7, "target": "red cube", "scene": {"goto_dist": [2.0, 2.5]}}) + "\n")
+    ev.write_episodes_file(ev.plan(ev.EvalConfig(episodes_file=str(f))), tmp_path / "again.jsonl")
+    assert ev.load_episodes_file(tmp_path / "again.jsonl") == ev.load_episodes_file(f)
+
+
 def test_plan_covers_families_times_episodes_with_distinct_seeds():
     jobs = ev.plan(ev.EvalConfig(families=("go_to", "stop"), episodes=3, split="unseen"))
     assert [(j.family, j.seed) for j in jobs][:4] == [("go_to", 1_000_000), ("go_to", 1_000_001),
@@ -51,6 +63,7 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
     assert "trace" not in data["results"][1]
     assert "## How episodes ended" in md and "| go_to | 0 | 1 |" in md
     assert len(list((tmp_path / "out" / "videos").glob("*.mp4"))) == 1
+    assert ev.load_episodes_file(tmp_path / "out" / "episodes.jsonl") == ev.load_episodes_file(f)
 
 
 def test_failure_table_tells_spinning_and_walking_off_apart():
