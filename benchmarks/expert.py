@@ -29,11 +29,10 @@ from tqdm import tqdm
 
 from low_level_ctrl import command_space as cs
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.episode_trace import HALF_FOV
+from quard_sim.tasks.episode_trace import HALF_FOV, obstacle_clearance
 from quard_sim.tasks.expert import Expert, ExpertConfig
 from quard_sim.tasks.instructions import render, with_words
 from quard_sim.tasks.scenes import make_scene
-from quard_sim.tasks.episode_trace import obstacle_clearance
 from quard_sim.tasks.success import Status, TaskCheck, bearing
 
 I = cs.INDEX

@@ -38,7 +38,8 @@ def turning_on_the_spot(commands) -> np.ndarray:
 
 
 def obstacle_clearance(scene: Scene, xy) -> float | None:
-    """Distance from ``xy`` to the nearest obstacle's surface (its bounding circle); None without one."""
+    """Distance from ``xy`` to the nearest obstacle's surface, taken as the circle of radius ``half``
+    round its centre (a box's corners stand up to 0.41 * half further out); None without one."""
     gaps = [math.dist(xy, o.xy) - o.half for o in scene.by_role("obstacle")]
     return min(gaps) if gaps else None
 
