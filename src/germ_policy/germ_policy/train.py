@@ -377,6 +377,10 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
     return int(latest["step"])
 
 
+# A decoder block's residual branches end in these; zeroed, the block passes its input through.
+IDENTITY_ZEROS = ("attn.out.weight", "attn.out.bias", "ffn.w2", "ffn.b2", "ffn.fc2.weight", "ffn.fc2.bias")
+
+
 def init_weights(path: str, objective: TrainingObjective) -> None:
     """Fine-tuning: model and target network start as the checkpoint's model.
 
@@ -387,18 +391,22 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     checkpoint's most recent frames; and space them differently (history_stride, history_ticks): the same
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
     spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
-    which start at zero."""
+    which start at zero.  And it may have more decoder layers (num_layers): the new blocks go on top
+    with their attention output and FFN output projections at zero, so each starts as the identity
+    (the residual stream passes through) and the grown model decides exactly as the checkpoint."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
     shrinkable = ("frozen_blocks", "history")
+    growable = ("num_layers",)
     spacing = ("history_stride", "history_ticks")
     added = ("spatial_position", "ordinal_action_code")   # off in the checkpoint, on here
     if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
-           and (k not in shrinkable or ours[k] > theirs[k]) for k in diff):
+           and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
+           for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks, frozen_blocks and history downwards,"
-                         " and spatial_position / ordinal_action_code switched on may differ)")
+                         " num_layers upwards, and spatial_position / ordinal_action_code switched on may differ)")
     if any(k in diff for k in spacing):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
@@ -426,6 +434,15 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     if "ordinal_action_code" in diff:
         state["action_code"] = objective.model.action_code.detach().clone()  # zeros
         print("train: the ordinal code of the action bins added, starting at zero")
+    if "num_layers" in diff:
+        fresh = objective.model.state_dict()
+        for i in range(theirs["num_layers"], ours["num_layers"]):
+            block = f"decoder.blocks.{i}."
+            for k, v in fresh.items():
+                if k.startswith(block):
+                    identity = k[len(block):] in IDENTITY_ZEROS
+                    state[k] = torch.zeros_like(v) if identity else v.detach().clone()
+        print(f"train: {ours['num_layers'] - theirs['num_layers']} decoder layers added on top, starting as identity")
     objective.model.load_state_dict(state)
     if objective.target is not None:
         objective.target.load_state_dict(state)

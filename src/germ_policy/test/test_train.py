@@ -333,6 +333,35 @@ def test_init_may_keep_fewer_history_images(tmp_path):
             torch.testing.assert_close(a, b, msg=name)
 
 
+@pytest.mark.parametrize("model", ["germ", "rt1"])
+def test_init_may_add_decoder_layers_and_starts_from_the_same_policy(tmp_path, model):
+    """--init CKPT --set num_layers=N (more than CKPT's): the checkpoint's blocks, new ones on top
+    that pass their input through (the same Q-values / logits), and the new blocks then learn;
+    fewer layers are refused."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config(model, cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    layers = src.config.num_layers
+    dst = GermModel(small_config(model, num_layers=layers + 2, cache_frozen_features=False))
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(dst, TrainConfig()))
+    images, text, actions = random_batch(dst.config, frames=6)
+    dst.eval()
+    with torch.no_grad():
+        tokens = src.frame_tokens(images, text)
+        torch.testing.assert_close(dst(tokens, actions)[0], src(tokens, actions)[0])
+    dst.train()
+    dst(tokens, actions)[0].sigmoid().mean().backward()
+    new = dst.decoder.blocks[layers]
+    assert new.attn.out.weight.grad.abs().sum() > 0      # the zeroed projections get gradient
+    out = new.ffn.w2 if model == "germ" else new.ffn.fc2.weight
+    assert out.grad.abs().sum() > 0
+    with pytest.raises(SystemExit, match="num_layers upwards"):
+        init_weights(str(tmp_path / "ckpt"), TrainingObjective(
+            GermModel(small_config(model, num_layers=layers - 1, cache_frozen_features=False)), TrainConfig()))
+
+
 def test_init_may_add_the_ordinal_action_code_and_starts_from_the_same_policy(tmp_path):
     """--init CKPT --set ordinal_action_code=true: the checkpoint's weights, the code at zero (the
     same Q-values), and the code then gets gradient; it makes neighbouring bins' inputs alike."""
