@@ -92,6 +92,7 @@ class CollectConfig:
                                        # turns at most this far from it (ExpertConfig.watch_target)
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
     avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
+    obstacle_height: float = 0.35      # m, go_avoid's obstacle (SceneConfig.obstacle_height; the camera is at ~0.30)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
     image_size: int = 128              # square head-camera frames
@@ -126,6 +127,8 @@ class CollectConfig:
             raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
         if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
             raise ValueError(f"avoid_margin must be in [0, 1] m, got {self.avoid_margin}")
+        if not 0.05 <= self.obstacle_height <= 1.0:   # also refuses NaN
+            raise ValueError(f"obstacle_height must be in [0.05, 1] m, got {self.obstacle_height}")
         if self.policy and not Path(self.policy).exists():
             raise ValueError(f"policy checkpoint {self.policy} does not exist")
         if self.source not in ("", "demo", "auto"):
@@ -303,19 +306,25 @@ def _ns(t: float) -> int:
     return int(round(t * 1e9))
 
 
+def episode_config(cfg: CollectConfig):
+    from quard_sim.tasks.episode import EpisodeConfig
+    from quard_sim.tasks.scenes import SceneConfig
+    return EpisodeConfig(image_size=(cfg.image_size, cfg.image_size), policy_hz=cfg.policy_hz, split=cfg.split,
+                         scene=SceneConfig(obstacle_height=cfg.obstacle_height))
+
+
 def run_episode(job: Job, cfg: CollectConfig, episode=None) -> dict:
     """Simulate one episode and write its bag; returns a summary dict."""
     from low_level_ctrl.locomotion import Locomotion
     from quard_sim.robot_loop import RobotLoop
-    from quard_sim.tasks.episode import Episode, EpisodeConfig
+    from quard_sim.tasks.episode import Episode
     from quard_sim.tasks.success import Status
     from quard_sim.world import World
 
     final = cfg.out / job.episode_id
     if final.exists():
         return {"episode_id": job.episode_id, "family": job.family, "skipped": True}
-    ep = episode or Episode(EpisodeConfig(image_size=(cfg.image_size, cfg.image_size), policy_hz=cfg.policy_hz,
-                                          split=cfg.split))
+    ep = episode or Episode(episode_config(cfg))
     gait = cfg.gaits[job.index % len(cfg.gaits)] if cfg.gaits else ""
     scene = ep.reset(job.family, seed=job.seed, split=cfg.split, gait=gait)
     world = ep.world
@@ -398,12 +407,11 @@ def _init_worker(cfg: CollectConfig) -> None:
 
 
 def _work(job: Job) -> dict:
-    from quard_sim.tasks.episode import Episode, EpisodeConfig
+    from quard_sim.tasks.episode import Episode
     cfg = _WORKER["cfg"]
-    key = (cfg.image_size, cfg.policy_hz, cfg.split)
+    key = (cfg.image_size, cfg.policy_hz, cfg.split, cfg.obstacle_height)
     if _WORKER.get("episode_key") != key:  # one Episode per worker; it builds a World per scene
-        _WORKER["episode"] = Episode(EpisodeConfig(image_size=(cfg.image_size, cfg.image_size),
-                                                   policy_hz=cfg.policy_hz, split=cfg.split))
+        _WORKER["episode"] = Episode(episode_config(cfg))
         _WORKER["episode_key"] = key
     try:
         return run_episode(job, cfg, _WORKER["episode"])
@@ -514,6 +522,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--avoid-margin", type=float, default=d.avoid_margin, metavar="M",
                     help="go_avoid: the expert's path keeps this many metres more from the obstacle "
                          "(ExpertConfig.avoid_margin; 0 = the planner's default)")
+    ap.add_argument("--obstacle-height", type=float, default=d.obstacle_height, metavar="M",
+                    help="go_avoid: the obstacle's height (SceneConfig.obstacle_height; at the default it is taller "
+                         "than the head camera and hides the target from the start)")
     ap.add_argument("--out", type=Path, default=None, help="dataset folder (default: bags/<driver>)")
     ap.add_argument("--source", choices=("demo", "auto"), default="", help="label (default: demo for expert)")
     ap.add_argument("--image-size", type=int, default=d.image_size, help="square camera frames, px")
@@ -534,7 +545,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
-                   avoid_margin=a.avoid_margin, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   avoid_margin=a.avoid_margin, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

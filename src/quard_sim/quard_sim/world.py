@@ -83,7 +83,7 @@ class World:
         self._robot_qpos = self._robot_qpos_mask()
         self._kp0 = m.actuator_gainprm[:, 0].copy()
         self._kd0 = np.zeros(m.nu)
-        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._renderers: dict[tuple, mujoco.Renderer] = {}   # (h, w) RGB, ("segmentation", h, w)
         self._head_opt = mujoco.MjvOption()
         self._head_opt.geomgroup[ROBOT_VISUAL_GROUP] = 0   # the head camera must not see the robot
         self._chase = mujoco.MjvCamera()
@@ -285,6 +285,20 @@ class World:
             cam.azimuth = math.degrees(bs.yaw)          # MuJoCo azimuth: looking along +x at 0
             r.update_scene(self.data, camera=cam)
         return r.render()
+
+    def head_pixels_of(self, name: str) -> int:
+        """How many head-camera pixels show ``name`` (a geom, or every geom of a body) with
+        everything in front of it drawn: a segmentation render, so occluded parts do not count."""
+        geoms = np.fromiter(self._geom_set(name), dtype=np.int64)
+        h, w = self.image_size
+        r = self._renderers.get(("segmentation", h, w))
+        if r is None:
+            r = self._renderers[("segmentation", h, w)] = mujoco.Renderer(self.model, h, w)
+            r.enable_segmentation_rendering()
+        r.update_scene(self.data, camera="head", scene_option=self._head_opt)
+        seg = r.render()
+        ids, kinds = seg[..., 0], seg[..., 1]
+        return int((np.isin(ids, geoms) & (kinds == mujoco.mjtObj.mjOBJ_GEOM)).sum())
 
     def close(self) -> None:
         for r in self._renderers.values():

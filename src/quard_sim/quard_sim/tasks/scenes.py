@@ -36,6 +36,7 @@ class SceneConfig:
     avoid_dist: tuple[float, float] = (3.0, 3.9)
     obstacle_half: tuple[float, float] = (0.25, 0.35)
     obstacle_offset: float = 0.12           # lateral offset of the obstacle from the straight path
+    obstacle_height: float = 0.35           # taller than the head camera (~0.33 m): hides the target behind it
     ball_radius: float = 0.14               # big enough not to roll between the front legs
     ball_mass: float = 0.45
     ball_dist: tuple[float, float] = (3.4, 4.2)
@@ -309,7 +310,7 @@ def make_scene(family: str, seed: int, split: str = "seen", target: str | None =
             objs.append(SceneObject("obstacle", "obstacle", "obstacle",
                                     V.OBSTACLE_SHAPES[int(rng.integers(len(V.OBSTACLE_SHAPES)))],
                                     V.OBSTACLE_COLORS[int(rng.integers(len(V.OBSTACLE_COLORS)))],
-                                    op, yaw=rng.uniform(-math.pi, math.pi), half=ohalf, height=0.35))
+                                    op, yaw=rng.uniform(-math.pi, math.pi), half=ohalf, height=cfg.obstacle_height))
             placed.append(op)
             n_distr = 1
         else:
