@@ -75,6 +75,24 @@ def test_rerun_resumes_and_skips_finished_bags(tmp_path):
     assert len(EpisodeDataset(tmp_path, progress=False).episodes) == 3
 
 
+def test_obstacle_height_reaches_the_collected_scene(tmp_path):
+    """--obstacle-height: the same seed's episode (seed 2 starts facing the obstacle), the obstacle lower in
+    its first frame; bad heights refused."""
+    from germ_policy.collect import parse_args
+    assert parse_args(["--obstacle-height", "0.2"]).obstacle_height == 0.2
+    frames = {}
+    for h in (0.35, 0.2):
+        cfg = CollectConfig(families=("go_avoid",), episodes=1, seed=2, obstacle_height=h, out=tmp_path / str(h), **SHORT)
+        (res,) = collect(cfg, progress=False)
+        with eb.EpisodeBagReader(cfg.out / res["episode_id"]) as r:
+            frames[h] = r.read_steps().frames
+    assert frames[0.35].shape == frames[0.2].shape
+    assert np.abs(frames[0.35][0].astype(int) - frames[0.2][0].astype(int)).max() > 50
+    for bad in (float("nan"), 0.0, 2.0):
+        with pytest.raises(ValueError, match="obstacle_height"):
+            replace(cfg, obstacle_height=bad).check()
+
+
 def test_bad_options_are_clear_errors(tmp_path, capsys):
     assert main(["--family", "dance", "--out", str(tmp_path)]) == 2
     assert "unknown task families" in capsys.readouterr().err
