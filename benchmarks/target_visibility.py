@@ -14,30 +14,17 @@ Last line: one JSON object of the figures.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import math
 import time
 
 import numpy as np
 from tqdm import tqdm
 
 from quard_sim.tasks.scenes import SceneConfig, episode_scene
+from quard_sim.tasks.visibility import visible_share
 from quard_sim.tasks.vocabulary import FAMILIES
-from quard_sim.world import World
 
 GAITS = ("trotting", "bounding")
-
-
-def target_pixels(scene, alone: bool) -> int:
-    """The target's head-camera pixels with the robot at its start facing it."""
-    if alone:
-        scene = dataclasses.replace(scene, objects=[scene.target])
-    with World(add_objects=scene.add_to_spec) as w:
-        x, y, _ = scene.robot_start
-        tx, ty = scene.target.xy
-        w.reset((x, y, math.atan2(ty - y, tx - x)))
-        return w.head_pixels_of(scene.target.body)
 
 
 def main() -> None:
@@ -55,9 +42,9 @@ def main() -> None:
     jobs = [(f, i) for f in families for i in range(a.episodes)]
     for f, i in tqdm(jobs, desc="scenes", unit="scene"):
         scene = episode_scene(f, a.seed + i, gait=GAITS[i % len(GAITS)], cfg=cfg)
-        alone = target_pixels(scene, alone=True)
-        if alone:   # a target too small to cover a pixel says nothing about occlusion
-            shares[f].append(target_pixels(scene, alone=False) / alone)
+        share = visible_share(scene)
+        if share is not None:   # a target too small to cover a pixel says nothing about occlusion
+            shares[f].append(share)
 
     print(f"\nTarget visible from the start, facing it (share of its pixels the other objects leave),"
           f" {a.episodes} scenes per family, go_avoid obstacle {a.obstacle_height:.2f} m, "

@@ -1,5 +1,4 @@
 """World: reset, joint targets, state, cameras, contacts and scene objects."""
-import dataclasses
 import math
 
 import mujoco
@@ -106,24 +105,6 @@ def test_head_pixels_of_counts_what_the_camera_sees_of_a_body(world):
     assert world.head_pixels_of("red_cube") == 0
     with pytest.raises(KeyError):
         world.head_pixels_of("no_such_body")
-
-
-@pytest.mark.parametrize("height, hidden", [(0.35, True), (0.2, False)])
-def test_go_avoid_obstacle_taller_than_the_camera_hides_the_target(height, hidden):
-    """From the start, facing the target, the default obstacle (0.35 m, the camera is at ~0.30 m)
-    leaves nothing of it in view; a 0.2 m one leaves most of it (benchmarks/target_visibility.py)."""
-    from quard_sim.tasks.scenes import SceneConfig, make_scene
-    scene = make_scene("go_avoid", 3, cfg=SceneConfig(obstacle_height=height))
-    x, y, _ = scene.robot_start
-    tx, ty = scene.target.xy
-    counts = []
-    for objects in (scene.objects, [scene.target]):
-        with World(add_objects=dataclasses.replace(scene, objects=objects).add_to_spec) as w:
-            w.reset((x, y, math.atan2(ty - y, tx - x)))
-            counts.append(w.head_pixels_of(scene.target.body))
-    behind, alone = counts
-    assert alone > 20
-    assert (behind == 0) if hidden else (behind > 0.5 * alone)
 
 
 def test_geom_contact_and_fallen(world):

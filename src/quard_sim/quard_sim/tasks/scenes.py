@@ -36,7 +36,7 @@ class SceneConfig:
     avoid_dist: tuple[float, float] = (3.0, 3.9)
     obstacle_half: tuple[float, float] = (0.25, 0.35)
     obstacle_offset: float = 0.12           # lateral offset of the obstacle from the straight path
-    obstacle_height: float = 0.35           # taller than the head camera (~0.33 m): hides the target behind it
+    obstacle_height: float = 0.35           # taller than the head camera (~0.30 m): hides the target behind it
     ball_radius: float = 0.14               # big enough not to roll between the front legs
     ball_mass: float = 0.45
     ball_dist: tuple[float, float] = (3.4, 4.2)
