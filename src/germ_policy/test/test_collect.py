@@ -79,6 +79,8 @@ def test_obstacle_height_reaches_the_collected_scene(tmp_path):
     """--obstacle-height: the same seed's episode (seed 2 starts facing the obstacle), the obstacle lower in
     its first frame; bad heights refused."""
     from germ_policy.collect import parse_args
+    from quard_sim.tasks.scenes import SceneConfig
+    assert CollectConfig().obstacle_height == SceneConfig().obstacle_height   # collect keeps the task's default
     assert parse_args(["--obstacle-height", "0.2"]).obstacle_height == 0.2
     frames = {}
     for h in (0.35, 0.2):
