@@ -19,6 +19,8 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     times the others in the batch mean.  With an image history a policy can read its own
     last motion and copy it (the "copycat" problem of imitation with history, Wen et al.
     2020/2021): it then keeps searching past the target, the one step where the expert stops.
+  * with ``--mirror [FAMILIES]``: those families' episodes are also drawn mirrored left-right
+    (frames flipped, vy and wz negated: data/mirror.py), as samples of their own.
 
 Reproducible and resumable: the batch of step k and every random draw inside it
 depend only on (seed, k, rank), so ``--resume`` after a kill continues exactly
@@ -52,7 +54,10 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm import tqdm
 
+from quard_sim.tasks.vocabulary import FAMILIES
+
 from .data.dataset import sample_weights
+from .data.mirror import MIRROR_FAMILIES
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
 from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
 from .rl.imitation_loss import demo_cross_entropy, imitation_loss
@@ -69,6 +74,8 @@ class TrainConfig:
     demo_ratio: float | None = PAPER_DEMO_RATIO   # fraction of demo samples per batch; None = as stored
     balance_families: bool = False     # draw every task family equally often (within demos and within
                                        # sub-optimal data), not in proportion to its steps
+    mirror: list[str] = field(default_factory=list)  # also train on these families' episodes mirrored
+                                       # left-right (data/mirror.py: against the one-sided turns)
     model: str = "germ"                # germ | germ_no_moe | germ_no_rl | rt1
     preset: str = "tiny"               # paper | tiny
     model_overrides: dict = field(default_factory=dict)  # GermConfig fields to change
@@ -117,8 +124,9 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
         if cfg.grounding_weight > 0:
             raise SystemExit("train: --grounding-weight needs episode bags (the synthetic toy data has no scenes)")
-        if cfg.balance_families:
-            raise SystemExit("train: --balance-families needs episode bags (the synthetic toy data has no families)")
+        if cfg.balance_families or cfg.mirror:
+            raise SystemExit("train: --balance-families and --mirror need episode bags (the synthetic toy data "
+                             "has no families)")
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
                                        gamma=cfg.gamma, image_size=model_cfg.image_size,
@@ -138,7 +146,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     return EpisodeDataset(cfg.data, history=model_cfg.history, history_stride=model_cfg.history_stride,
                           history_ticks=model_cfg.history_ticks, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
-                          cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0)
+                          cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0,
+                          mirror_families=tuple(cfg.mirror))
 
 
 @torch.no_grad()
@@ -159,16 +168,18 @@ def warm_frozen_cache(model: GermModel, dataset, progress: bool, file: str | Non
             print(f"train: {cache.load(file, tag)} frozen features from {file}")
         except ValueError as exc:  # e.g. the file of the checkpoint's prefix after --set frozen_blocks
             raise SystemExit(f"train: --frozen-cache {exc}; pass another file (it is created)") from None
-    n_ep = len(dataset.episodes)
-    if sum(e.steps for e in dataset.episodes) > cache.max_items:
+    # Mirrored episodes are other frames: their features are cached too.
+    views = [(ep, False) for ep in range(len(dataset.episodes))]
+    views += [(ep, True) for ep in getattr(dataset, "mirrored_episodes", [])]
+    if len(dataset) > cache.max_items:
         print(f"train: {len(dataset)} frames exceed frozen_cache_size {cache.max_items}; caching as they come")
         return
     from .data.episode_bag import BagError
     model.train()  # puts the frozen blocks' BatchNorm in eval mode (a fresh module is in train mode)
     device, added = next(model.parameters()).device, 0
-    for ep in tqdm(range(n_ep), desc="caching frozen features", unit="episode", disable=not progress):
+    for ep, mirrored in tqdm(views, desc="caching frozen features", unit="episode", disable=not progress):
         try:
-            frames = torch.from_numpy(dataset.episode_frames(ep)).to(device)
+            frames = torch.from_numpy(dataset.episode_frames(ep, mirrored)).to(device)
         except (BagError, OSError, ValueError) as exc:  # a damaged bag: the dataset skips it when sampled
             print(f"train: not caching episode {dataset.episodes[ep].name}: {exc}")
             continue
@@ -340,8 +351,8 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 
 
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
-RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "model", "preset", "model_overrides", "batch_size",
-                "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
+RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "model", "preset",
+                "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
                 "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
@@ -625,6 +636,9 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
                    help="fraction of demo samples per batch (paper 0.7569); negative = as stored")
     p.add_argument("--balance-families", action="store_true",
                    help="draw each task family equally often, not in proportion to its steps")
+    p.add_argument("--mirror", nargs="?", const=",".join(MIRROR_FAMILIES), default="", metavar="FAMILY,...",
+                   help="also train on the episodes of these families mirrored left-right "
+                        f"(no list: {','.join(MIRROR_FAMILIES)}; distinguish's letters do not mirror)")
     p.add_argument("--model", choices=MODELS, default=d.model)
     p.add_argument("--preset", choices=PRESETS, default=d.preset)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -664,12 +678,16 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error(str(exc))
     if a.bc_weight < 0:
         p.error("--bc-weight must be >= 0")
+    mirror = [f.strip() for f in a.mirror.split(",") if f.strip()]
+    if [f for f in mirror if f not in FAMILIES]:
+        p.error(f"--mirror: unknown task families {[f for f in mirror if f not in FAMILIES]}; "
+                f"choose from {', '.join(FAMILIES)}")
     if a.bc_weight > 0 and not model_cfg.use_q_learning:
         p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     cfg = TrainConfig(
         data=a.data, synthetic_episodes=a.synthetic_episodes,
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
-        balance_families=a.balance_families,
+        balance_families=a.balance_families, mirror=mirror,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,

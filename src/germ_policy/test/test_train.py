@@ -133,6 +133,30 @@ def test_cli_rejects_bad_options(tmp_path):
         train(parse_args(["--data", f"{tmp_path / 'missing'}@stop", "--out", str(tmp_path / "run")]))
 
 
+def test_mirror_adds_the_flipped_episodes_and_caches_their_features(tmp_path, capsys):
+    """--mirror: the named families' episodes are also drawn mirrored, and warming the frozen-feature
+    cache encodes their flipped frames too (else the first epoch would encode them one by one)."""
+    from episode_fixtures import write_episode
+    from germ_policy.data.dataset import EpisodeDataset
+    from germ_policy.data.mirror import MIRROR_FAMILIES
+    from germ_policy.train import build_dataset, warm_frozen_cache
+    write_episode(tmp_path, "go", seed=1)
+    write_episode(tmp_path, "box", family="distinguish", seed=2, instruction="Distinguish letter B.")
+    assert parse_args(["--mirror"]).mirror == list(MIRROR_FAMILIES) and parse_args([]).mirror == []
+    cfg = parse_args(["--data", str(tmp_path), "--mirror", "go_to,distinguish", "--no-progress"])
+    assert cfg.mirror == ["go_to", "distinguish"]
+    model_cfg = small_config("rt1")
+    assert len(build_dataset(cfg, model_cfg)) == 40
+    with pytest.raises(SystemExit):
+        parse_args(["--mirror", "go_to,go_left"])
+    assert "--mirror: unknown task families ['go_left']" in capsys.readouterr().err
+    for mirror, frames in (((), 20), (("go_to",), 30)):   # 10 distinct frames per episode
+        model = GermModel(model_cfg)
+        warm_frozen_cache(model, EpisodeDataset(tmp_path, progress=False, image_size=64, mirror_families=mirror),
+                          False)
+        assert len(model.frozen_cache) == frames
+
+
 def test_step_batches_keep_the_demo_ratio_and_split_across_ranks():
     import numpy as np
     from germ_policy.train import StepBatchSampler

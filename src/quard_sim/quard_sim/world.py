@@ -286,10 +286,8 @@ class World:
             r.update_scene(self.data, camera=cam)
         return r.render()
 
-    def head_pixels_of(self, name: str) -> int:
-        """How many head-camera pixels show ``name`` (a geom, or every geom of a body) with
-        everything in front of it drawn: a segmentation render, so occluded parts do not count."""
-        geoms = np.fromiter(self._geom_set(name), dtype=np.int64)
+    def head_segmentation(self) -> np.ndarray:
+        """[H, W] int: the geom each head-camera pixel shows (its id), -1 where none is (the sky)."""
         h, w = self.image_size
         r = self._renderers.get(("segmentation", h, w))
         if r is None:
@@ -298,7 +296,13 @@ class World:
         r.update_scene(self.data, camera="head", scene_option=self._head_opt)
         seg = r.render()
         ids, kinds = seg[..., 0], seg[..., 1]
-        return int((np.isin(ids, geoms) & (kinds == mujoco.mjtObj.mjOBJ_GEOM)).sum())
+        return np.where(kinds == mujoco.mjtObj.mjOBJ_GEOM, ids, -1).astype(np.int64)
+
+    def head_pixels_of(self, name: str) -> int:
+        """How many head-camera pixels show ``name`` (a geom, or every geom of a body) with
+        everything in front of it drawn: a segmentation render, so occluded parts do not count."""
+        geoms = np.fromiter(self._geom_set(name), dtype=np.int64)
+        return int(np.isin(self.head_segmentation(), geoms).sum())
 
     def close(self) -> None:
         for r in self._renderers.values():

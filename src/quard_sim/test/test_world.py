@@ -101,6 +101,9 @@ def test_head_pixels_of_counts_what_the_camera_sees_of_a_body(world):
     n = world.head_pixels_of("red_cube")
     assert n > 20 and abs(n - red) <= 0.2 * n      # edges blend with the floor in RGB
     assert world.head_pixels_of("red_cube_geom") == n
+    seg = world.head_segmentation()
+    assert seg.shape == world.image_size and (seg[0] == -1).all()          # the top row is sky
+    assert (seg[-1] == world.model.geom("floor").id).all()                  # the bottom row floor
     world.reset(base_xy_yaw=(0, 0, math.pi))
     assert world.head_pixels_of("red_cube") == 0
     with pytest.raises(KeyError):

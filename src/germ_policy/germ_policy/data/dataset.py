@@ -24,6 +24,7 @@ skipped; they never stop a training run.
     mc_return   float32: gamma^(T-1-t) * episode reward
     is_demo     bool: source == "demo"
     episode     str, step int
+    mirrored    bool: the sample is a recorded one mirrored left-right (``mirror_families``)
     target_place int64 [history] (with ``target_places=True``): the named target's place in
                 each state frame, or -1 (data/grounding_labels.py)
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
@@ -37,6 +38,11 @@ demonstration of reward 1: the states are the policy's, the actions the
 expert's, who succeeds from them (DAgger's relabelling).  The reward of the
 executed commands does not belong to the labels, so it is not used; set
 ``expert_labels=False`` to train on what was executed, with its real reward.
+
+With ``mirror_families`` (``train --mirror``) the episodes of those families are also read
+mirrored left-right, as further samples after the recorded ones: frames flipped, vy and wz
+negated, the grounding label's left and right swapped (data/mirror.py says why that is the
+mirrored scene); ``mirrored`` says which a sample is.
 
 A root may name the families to take from it: ``bags/demo@go_to,stop`` (``split_root``),
 e.g. to leave out the families of a folder recorded with an older expert.
@@ -61,7 +67,7 @@ from torch.utils.data import Dataset, WeightedRandomSampler
 from tqdm import tqdm
 
 from germ_policy import action_tokenizer
-from germ_policy.data import grounding_labels
+from germ_policy.data import grounding_labels, mirror
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
 from germ_policy.policies.germ.configuration_germ import check_history_ticks
@@ -90,6 +96,7 @@ class DataConfig:
     sources: tuple[str, ...] | None = None   # keep only these sources (demo / auto / eval)
     expert_labels: bool = True       # bags with /expert_command: learn those labels, as demos
     target_places: bool = False      # add the grounding labels (reads /odom, regenerates the scene)
+    mirror_families: tuple[str, ...] = ()  # also read these families' episodes mirrored (data/mirror.py)
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -104,6 +111,10 @@ class DataConfig:
             raise ValueError(f"image_size must be >= 8 or None, got {self.image_size}")
         if self.cache_episodes is not None and self.cache_episodes < 1:
             raise ValueError("cache_episodes must be >= 1 or None")
+        self.mirror_families = tuple(self.mirror_families)
+        bad = [f for f in self.mirror_families if f not in FAMILIES]
+        if bad:
+            raise ValueError(f"mirror_families: unknown task families {bad}; choose from {', '.join(FAMILIES)}")
         return self
 
 
@@ -284,6 +295,7 @@ class _Decoded:
     mc_return: np.ndarray     # [T] float32 (the episode's reward, discounted to each step)
     keyframe: np.ndarray | None = None  # [T] bool, see the module docstring
     places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
+    mirrored_actions: np.ndarray | None = None  # [T, 12] bins of the mirrored commands
 
 
 class EpisodeDataset(Dataset):
@@ -314,19 +326,34 @@ class EpisodeDataset(Dataset):
         if not keep:
             raise ValueError(f"no usable episode bags under {roots!r} ({len(self.skipped)} skipped)")
         self.episodes = keep
-        self._offsets = np.cumsum([0] + [e.steps for e in keep])
+        # The recorded episodes, then the mirrored ones: (episode number, mirrored) per view.
+        self.mirrored_episodes = [i for i, e in enumerate(keep) if e.meta.get("family") in self.cfg.mirror_families]
+        self._views = [(i, False) for i in range(len(keep))] + [(i, True) for i in self.mirrored_episodes]
+        self._mirrored_set = set(self.mirrored_episodes)
+        self._offsets = np.cumsum([0] + [keep[i].steps for i, _ in self._views])
         self._cache: OrderedDict[int, _Decoded] = OrderedDict()
         self._bad: set[int] = set()
 
     def __len__(self) -> int:
         return int(self._offsets[-1])
 
-    def locate(self, index: int) -> tuple[int, int]:
-        """Sample index -> (episode number, step)."""
+    def _locate_view(self, index: int) -> tuple[int, int]:
         if not 0 <= index < len(self):
             raise IndexError(f"sample {index} out of range [0, {len(self)})")
-        ep = int(np.searchsorted(self._offsets, index, side="right") - 1)
-        return ep, int(index - self._offsets[ep])
+        v = int(np.searchsorted(self._offsets, index, side="right") - 1)
+        return v, int(index - self._offsets[v])
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """Sample index -> (episode number, step); ``is_mirrored`` tells the mirrored copies."""
+        v, t = self._locate_view(index)
+        return self._views[v][0], t
+
+    def is_mirrored(self, index: int) -> bool:
+        return self._views[self._locate_view(index)[0]][1]
+
+    def _per_sample(self, per_episode: list) -> np.ndarray:
+        return np.repeat(np.array([per_episode[i] for i, _ in self._views]),
+                         [self.episodes[i].steps for i, _ in self._views])
 
     def _relabelled(self, entry: BagEntry) -> bool:
         return self.cfg.expert_labels and entry.expert_labels
@@ -336,17 +363,16 @@ class EpisodeDataset(Dataset):
 
     def is_demo_mask(self) -> np.ndarray:
         """Per sample: does it come from a demonstration (source == demo, or expert labels)?"""
-        demo = np.array([self._is_demo(e) for e in self.episodes])
-        return np.repeat(demo, [e.steps for e in self.episodes])
+        return self._per_sample([self._is_demo(e) for e in self.episodes])
 
     def family_per_sample(self) -> np.ndarray:
         """Per sample: the task family of its episode (str)."""
-        fams = np.array([str(e.meta.get("family", "")) for e in self.episodes])
-        return np.repeat(fams, [e.steps for e in self.episodes])
+        return self._per_sample([str(e.meta.get("family", "")) for e in self.episodes])
 
-    def episode_frames(self, ep: int) -> np.ndarray:
+    def episode_frames(self, ep: int, mirrored: bool = False) -> np.ndarray:
         """All step frames [T, H, W, 3] uint8 of episode ``ep`` (decoded once, then cached)."""
-        return self._decode(ep).step_frames
+        frames = self._decode(ep).step_frames
+        return np.ascontiguousarray(mirror.mirror_frames(frames)) if mirrored else frames
 
     def episode_places(self, ep: int) -> np.ndarray:
         """Grounding labels [T] int64 of episode ``ep``'s step frames (needs ``target_places=True``)."""
@@ -379,38 +405,45 @@ class EpisodeDataset(Dataset):
             if steps.expert_commands is None:
                 raise BagError(f"{entry.name}: the index says it has expert labels, the bag has none")
             commands, reward = steps.expert_commands, 1.0
+        mirrored = None
+        if ep in self._mirrored_set:
+            mirrored = action_tokenizer.encode(mirror.mirror_commands(commands))
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
                        mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
-                       keyframe=keyframes(commands), places=places)
+                       keyframe=keyframes(commands), places=places, mirrored_actions=mirrored)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
         return dec
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        ep, t = self.locate(int(index))
-        for _ in range(len(self.episodes)):
+        v, t = self._locate_view(int(index))
+        for _ in range(len(self._views)):
+            ep, mirrored = self._views[v]
             if ep not in self._bad:
                 try:
-                    return self._sample(ep, t)
+                    return self._sample(ep, t, mirrored)
                 except (BagError, OSError, ValueError) as exc:  # bag damaged after indexing
                     self._bad.add(ep)
                     self.skipped.append((self.episodes[ep].name, str(exc)))
                     log.warning("skipping bag %s from now on: %s", self.episodes[ep].name, exc)
-            ep = (ep + 1) % len(self.episodes)  # stand-in: same step position, next episode
-            t = min(t, self.episodes[ep].steps - 1)
+            v = (v + 1) % len(self._views)  # stand-in: same step position, next episode
+            t = min(t, self.episodes[self._views[v][0]].steps - 1)
         raise RuntimeError("every episode bag of the dataset failed to decode")
 
-    def _sample(self, ep: int, t: int) -> dict[str, Any]:
+    def _sample(self, ep: int, t: int, mirrored: bool = False) -> dict[str, Any]:
         entry, dec = self.episodes[ep], self._decode(ep)
         T = len(dec.actions)
         windows, span = state_windows(T, self.cfg.history, self.cfg.history_stride, self.cfg.history_ticks)
         window = windows[t]
         reward, done = transition_end(t, T, dec.mc_return[t], span)
+        images, actions = dec.step_frames[window], dec.actions[t]
+        if mirrored:
+            images, actions = mirror.mirror_frames(images), dec.mirrored_actions[t]
         sample = {
-            "images": torch.from_numpy(np.ascontiguousarray(dec.step_frames[window])),
+            "images": torch.from_numpy(np.ascontiguousarray(images)),
             "instruction": entry.meta.get("instruction", ""),
-            "actions": torch.from_numpy(dec.actions[t].copy()),
+            "actions": torch.from_numpy(actions.copy()),
             "reward": torch.tensor(reward, dtype=torch.float32),
             "done": torch.tensor(done, dtype=torch.float32),
             "mc_return": torch.tensor(dec.mc_return[t], dtype=torch.float32),
@@ -418,9 +451,11 @@ class EpisodeDataset(Dataset):
             "keyframe": bool(dec.keyframe[t]),
             "episode": entry.meta.get("episode_id", entry.name),
             "step": t,
+            "mirrored": mirrored,
         }
         if dec.places is not None:
-            sample["target_place"] = torch.from_numpy(dec.places[window[:self.cfg.history]].copy())
+            places = dec.places[window[:self.cfg.history]]
+            sample["target_place"] = torch.from_numpy(mirror.mirror_places(places) if mirrored else places.copy())
         return sample
 
 
