@@ -228,7 +228,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             on_frame(world.time, world.render("head"))
             return runtime.decide(world.time)
 
-    trace = EpisodeTrace(scene)
+    trace = EpisodeTrace(scene, pixels_of=world.head_pixels_of)   # occlusion-aware "visible" too
     try:
         report = ep.run(act, on_frame=on_frame, on_tick=trace.add, command_delay=cfg.latency_ms / 1000.0)
     finally:
@@ -281,19 +281,23 @@ def failure_table(results: list[dict]) -> list[str]:
         return []
     lines = ["", "## How episodes ended", "",
              "| family | success | timeout | of which spinning | of which walked off | other failure "
-             "| target in view | min distance (m) |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| target in view | target visible | min distance (m) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for f in family_order(r["family"] for r in traced):
         rs = [r for r in traced if r["family"] == f]
         timeouts = [r for r in rs if r["status"] == "timeout"]
         spinning = sum(r["trace"]["spin_frac"] >= 0.8 for r in timeouts)
         walked_off = sum(r["trace"]["final_dist_m"] - r["trace"]["min_dist_m"] > WALKED_OFF_M for r in timeouts)
         view = sum(r["trace"]["in_view_frac"] for r in rs) / len(rs)
+        # Results written before the occlusion-aware figure have no visible_frac.
+        shown = [r["trace"]["visible_frac"] for r in rs if "visible_frac" in r["trace"]]
+        visible = f"{100 * sum(shown) / len(shown):.0f}%" if len(shown) == len(rs) else "-"
         dist = sorted(r["trace"]["min_dist_m"] for r in rs)[len(rs) // 2]
         lines.append(f"| {f} | {sum(r['success'] for r in rs)} | {len(timeouts)} | {spinning} | {walked_off} | "
-                     f"{sum(r['status'] == 'failure' for r in rs)} | {100 * view:.0f}% | {dist:.2f} |")
+                     f"{sum(r['status'] == 'failure' for r in rs)} | {100 * view:.0f}% | {visible} | {dist:.2f} |")
     lines += ["", "Target in view: mean share of ticks with the target inside the head camera's view; "
-              "min distance: median over the episodes of the closest approach to the target's surface."]
+              "target visible: of ticks on which the camera shows it (at least 4 pixels, what stands in front "
+              "of it drawn); min distance: median over the episodes of the closest approach to the target's surface."]
     gaps = {ok: sorted(r["trace"]["obstacle_m"] for r in traced if "obstacle_m" in r["trace"] and r["success"] == ok)
             for ok in (True, False)}
     if gaps[True] or gaps[False]:

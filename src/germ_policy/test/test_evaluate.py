@@ -60,6 +60,7 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
     # the failure analysis: the expert faced its box, so the box was in view; the 1 s go_to timed out
     trace = data["results"][0]["trace"]
     assert data["results"][0]["success"] and trace["in_view_frac"] > 0 and trace["first_seen_s"] is not None
+    assert 0 < trace["visible_frac"] <= trace["in_view_frac"] + 0.05    # what the camera shows of the box
     assert "trace" not in data["results"][1]
     assert "## How episodes ended" in md and "| go_to | 0 | 1 |" in md
     assert len(list((tmp_path / "out" / "videos").glob("*.mp4"))) == 1
@@ -70,9 +71,13 @@ def test_failure_table_tells_spinning_and_walking_off_apart():
     def ep(status, spin, min_d, final_d, family="go_through"):
         return {"family": family, "status": status, "success": status == "success",
                 "trace": {"spin_frac": spin, "in_view_frac": 0.2, "min_dist_m": min_d, "final_dist_m": final_d}}
-    rows = ev.failure_table([ep("timeout", 0.9, 0.5, 0.7), ep("timeout", 0.1, 1.0, 9.0),
-                             ep("timeout", 0.1, 1.0, 2.5), ep("success", 0.3, -0.4, 0.3), ep("failure", 0.2, 0.1, 0.1)])
-    assert "| go_through | 1 | 3 | 1 | 1 | 1 | 20% | 0.50 |" in rows
+    eps = [ep("timeout", 0.9, 0.5, 0.7), ep("timeout", 0.1, 1.0, 9.0), ep("timeout", 0.1, 1.0, 2.5),
+           ep("success", 0.3, -0.4, 0.3), ep("failure", 0.2, 0.1, 0.1)]
+    rows = ev.failure_table(eps)
+    assert "| go_through | 1 | 3 | 1 | 1 | 1 | 20% | - | 0.50 |" in rows      # no visible_frac: older results
+    for r, vis in zip(eps, (0.1, 0.0, 0.2, 0.9, 0.3)):
+        r["trace"]["visible_frac"] = vis
+    assert "| go_through | 1 | 3 | 1 | 1 | 1 | 20% | 30% | 0.50 |" in ev.failure_table(eps)
     assert not any("Obstacle" in r for r in rows)
     avoid = [ep("success", 0.2, 0.3, 0.3, "go_avoid"), ep("failure", 0.2, 2.0, 2.0, "go_avoid"),
              ep("failure", 0.2, 1.5, 1.5, "go_avoid")]

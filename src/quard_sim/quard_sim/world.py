@@ -296,7 +296,8 @@ class World:
         r.update_scene(self.data, camera="head", scene_option=self._head_opt)
         seg = r.render()
         ids, kinds = seg[..., 0], seg[..., 1]
-        return np.where(kinds == mujoco.mjtObj.mjOBJ_GEOM, ids, -1).astype(np.int64)
+        # int(): comparing an array with the pybind enum goes element by element in Python (~300x slower).
+        return np.where(kinds == int(mujoco.mjtObj.mjOBJ_GEOM), ids, -1).astype(np.int64)
 
     def head_pixels_of(self, name: str) -> int:
         """How many head-camera pixels show ``name`` (a geom, or every geom of a body) with

@@ -72,3 +72,25 @@ def test_go_avoid_records_the_closest_approach_to_the_obstacle_and_go_to_none():
     plain = EpisodeTrace(make_scene("go_to", 3))
     plain.add_tick(TaskState(t=0.0, base_xy=(0.0, 0.0), yaw=0.0), cmd())
     assert "obstacle_m" not in plain.summary()
+
+
+def test_visible_counts_only_the_ticks_the_camera_shows_the_target():
+    """go_avoid from its start, facing the target: in view (the bearing) but hidden behind the
+    obstacle (the segmentation render); with the obstacle gone it is visible."""
+    import dataclasses
+
+    from quard_sim.world import World
+
+    scene = make_scene("go_avoid", 3)
+    x, y, _ = scene.robot_start
+    tx, ty = scene.target.xy
+    start = TaskState(t=0.0, base_xy=(x, y), yaw=math.atan2(ty - y, tx - x))
+    for objects, visible in ((scene.objects, 0.0), ([scene.target], 1.0)):
+        shown = dataclasses.replace(scene, objects=objects)
+        with World(add_objects=shown.add_to_spec) as w:
+            w.reset((x, y, start.yaw))
+            trace = EpisodeTrace(shown, pixels_of=w.head_pixels_of)
+            trace.add_tick(start, cmd())
+        s = trace.summary()
+        assert s["in_view_frac"] == 1.0 and s["visible_frac"] == visible
+    assert "visible_frac" not in EpisodeTrace(scene).summary()

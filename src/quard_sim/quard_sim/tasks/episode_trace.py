@@ -4,6 +4,11 @@ A success rate says that episodes failed; this says how.  Fed every policy tick
 (``Episode.run(on_tick=trace.add)``), it keeps, per episode:
 
 * ``in_view_frac``  - share of ticks with the target inside the head camera's view
+* ``visible_frac``  - share of ticks on which the head camera shows at least ``MIN_VISIBLE_PX``
+  pixels of the target, with what stands in front of it drawn (given ``pixels_of``, e.g.
+  ``World.head_pixels_of``: one segmentation render, ~7 ms, per tick with the target's centre
+  ahead of the robot).  ``in_view_frac`` counts a target
+  behind go_avoid's obstacle as in view; this does not
 * ``spin_frac``     - share of ticks commanding a turn on the spot (|wz| > 0.2 rad/s, no walking)
 * ``first_seen_s``  - when the target first came into view (None: never)
 * ``min_dist_m`` / ``final_dist_m`` - distance from the target's surface (for stop: the ball's centre)
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -28,6 +34,7 @@ from quard_sim.tasks.success import TaskState, bearing
 
 HALF_FOV = ModelConfig().head_cam_half_view
 SPIN_WZ, WALK_V = 0.2, 0.1                                        # rad/s, m/s
+MIN_VISIBLE_PX = 4          # a 128 x 128 frame shows a 0.3 m object 8 m away on about 4 pixels
 
 
 def turning_on_the_spot(commands) -> np.ndarray:
@@ -47,8 +54,10 @@ def obstacle_clearance(scene: Scene, xy) -> float | None:
 @dataclass
 class EpisodeTrace:
     scene: Scene
+    pixels_of: Callable[[str], int] | None = None   # body name -> head-camera pixels showing it
     ticks: int = 0
     in_view: int = 0
+    visible: int = 0
     spinning: int = 0
     first_seen_s: float | None = None
     min_dist_m: float = math.inf
@@ -65,10 +74,13 @@ class EpisodeTrace:
         xy = state.ball_xy if ball and state.ball_xy is not None else target.xy
         dist = math.dist(state.base_xy, xy) - (0.0 if ball else target.half)
         self.ticks += 1
-        if abs(bearing(state, xy)) <= HALF_FOV:
+        b = abs(bearing(state, xy))
+        if b <= HALF_FOV:
             self.in_view += 1
             if self.first_seen_s is None:
                 self.first_seen_s = round(state.t, 2)
+        if self.pixels_of is not None and b < math.pi / 2:   # behind the robot: not drawn (saves the render)
+            self.visible += int(self.pixels_of(target.body) >= MIN_VISIBLE_PX)
         self.spinning += int(turning_on_the_spot(command))
         self.min_dist_m = min(self.min_dist_m, dist)
         self.final_dist_m = dist
@@ -78,7 +90,9 @@ class EpisodeTrace:
 
     def summary(self) -> dict:
         n = max(self.ticks, 1)
-        return {"in_view_frac": round(self.in_view / n, 3), "spin_frac": round(self.spinning / n, 3),
+        return {"in_view_frac": round(self.in_view / n, 3),
+                **({"visible_frac": round(self.visible / n, 3)} if self.pixels_of is not None else {}),
+                "spin_frac": round(self.spinning / n, 3),
                 "first_seen_s": self.first_seen_s,
                 "min_dist_m": round(self.min_dist_m, 2) if self.ticks else None,
                 "final_dist_m": round(self.final_dist_m, 2) if self.ticks else None,
