@@ -76,6 +76,7 @@ class TrainConfig:
                                        # sub-optimal data), not in proportion to its steps
     mirror: list[str] = field(default_factory=list)  # also train on these families' episodes mirrored
                                        # left-right (data/mirror.py: against the one-sided turns)
+    mirror_in_view_only: bool = False  # ... only the steps with the target in view (not the search)
     model: str = "germ"                # germ | germ_no_moe | germ_no_rl | rt1
     preset: str = "tiny"               # paper | tiny
     model_overrides: dict = field(default_factory=dict)  # GermConfig fields to change
@@ -146,8 +147,9 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     return EpisodeDataset(cfg.data, history=model_cfg.history, history_stride=model_cfg.history_stride,
                           history_ticks=model_cfg.history_ticks, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
-                          cache_episodes=cfg.cache_episodes, target_places=cfg.grounding_weight > 0,
-                          mirror_families=tuple(cfg.mirror))
+                          cache_episodes=cfg.cache_episodes,
+                          target_places=cfg.grounding_weight > 0 or cfg.mirror_in_view_only,
+                          mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only)
 
 
 @torch.no_grad()
@@ -351,9 +353,10 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 
 
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
-RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "model", "preset",
-                "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps", "min_lr_fraction", "grad_clip", "gamma", "alpha",
-                "target_tau", "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
+RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
+                "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
+                "min_lr_fraction", "grad_clip", "gamma", "alpha", "target_tau", "mc_lower_bound", "aux_weight",
+                "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
 def _jsonable(v):
@@ -639,6 +642,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--mirror", nargs="?", const=",".join(MIRROR_FAMILIES), default="", metavar="FAMILY,...",
                    help="also train on the episodes of these families mirrored left-right "
                         f"(no list: {','.join(MIRROR_FAMILIES)}; distinguish's letters do not mirror)")
+    p.add_argument("--mirror-in-view-only", action="store_true",
+                   help="mirror only the steps whose current frame shows the target (not the search turns)")
     p.add_argument("--model", choices=MODELS, default=d.model)
     p.add_argument("--preset", choices=PRESETS, default=d.preset)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -679,6 +684,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     if a.bc_weight < 0:
         p.error("--bc-weight must be >= 0")
     mirror = [f.strip() for f in a.mirror.split(",") if f.strip()]
+    if a.mirror_in_view_only and not mirror:
+        p.error("--mirror-in-view-only needs --mirror")
     if [f for f in mirror if f not in FAMILIES]:
         p.error(f"--mirror: unknown task families {[f for f in mirror if f not in FAMILIES]}; "
                 f"choose from {', '.join(FAMILIES)}")
@@ -687,7 +694,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     cfg = TrainConfig(
         data=a.data, synthetic_episodes=a.synthetic_episodes,
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
-        balance_families=a.balance_families, mirror=mirror,
+        balance_families=a.balance_families, mirror=mirror, mirror_in_view_only=a.mirror_in_view_only,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,

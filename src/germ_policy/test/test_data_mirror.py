@@ -126,3 +126,22 @@ def test_mirrored_samples_swap_the_grounding_labels(tmp_path):
     mirrored = [ds[n + i]["target_place"].tolist() for i in range(n)]
     assert {1, 3} <= {p for ps in places for p in ps}                 # the turn shows it left and right
     assert mirrored == [mirror_places(p).tolist() for p in places]
+
+
+def test_mirror_in_view_only_serves_the_out_of_view_steps_as_recorded(tmp_path):
+    """The search turns (target out of view) stay one-sided: those mirrored draws come back unmirrored."""
+    from quard_sim.tasks.scenes import episode_scene
+    scene = episode_scene("go_to", 11)
+    write_episode(tmp_path, "turning", family="go_to", seed=11, instruction=scene.instruction,
+                  seconds=6.0, spin=2 * math.pi / 300)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True, history=3, mirror_families=("go_to",),
+                        mirror_in_view_only=True)
+    n = len(ds) // 2
+    served = [ds[n + i] for i in range(n)]
+    now = [s["target_place"][-1].item() for s in served]           # the current frame's place
+    assert [s["mirrored"] for s in served] == [p in (1, 2, 3) for p in now] and 0 in now and 2 in now
+    for i, s in enumerate(served):
+        if not s["mirrored"]:
+            assert s["images"].equal(ds[i]["images"]) and s["actions"].equal(ds[i]["actions"])
+    with pytest.raises(ValueError, match="needs target_places"):
+        EpisodeDataset(tmp_path, progress=False, mirror_families=("go_to",), mirror_in_view_only=True)

@@ -150,6 +150,10 @@ def test_mirror_adds_the_flipped_episodes_and_caches_their_features(tmp_path, ca
     with pytest.raises(SystemExit):
         parse_args(["--mirror", "go_to,go_left"])
     assert "--mirror: unknown task families ['go_left']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse_args(["--mirror-in-view-only"])
+    assert "--mirror-in-view-only needs --mirror" in capsys.readouterr().err
+    assert parse_args(["--mirror", "--mirror-in-view-only"]).mirror_in_view_only
     for mirror, frames in (((), 20), (("go_to",), 30)):   # 10 distinct frames per episode
         model = GermModel(model_cfg)
         warm_frozen_cache(model, EpisodeDataset(tmp_path, progress=False, image_size=64, mirror_families=mirror),

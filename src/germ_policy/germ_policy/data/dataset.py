@@ -42,7 +42,10 @@ executed commands does not belong to the labels, so it is not used; set
 With ``mirror_families`` (``train --mirror``) the episodes of those families are also read
 mirrored left-right, as further samples after the recorded ones: frames flipped, vy and wz
 negated, the grounding label's left and right swapped (data/mirror.py says why that is the
-mirrored scene); ``mirrored`` says which a sample is.
+mirrored scene); ``mirrored`` says which a sample is.  With ``mirror_in_view_only`` a mirrored
+draw is served as recorded unless the target is in view in its current frame (grounding label
+left / centre / right; stop's ball has none): the expert searches by turning left, and a
+mirrored search teaches the policy to search either way.
 
 A root may name the families to take from it: ``bags/demo@go_to,stop`` (``split_root``),
 e.g. to leave out the families of a folder recorded with an older expert.
@@ -97,6 +100,8 @@ class DataConfig:
     expert_labels: bool = True       # bags with /expert_command: learn those labels, as demos
     target_places: bool = False      # add the grounding labels (reads /odom, regenerates the scene)
     mirror_families: tuple[str, ...] = ()  # also read these families' episodes mirrored (data/mirror.py)
+    mirror_in_view_only: bool = False  # ... only where the target is in view (needs target_places); a
+                                       # mirrored draw with it out of view is served as recorded
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -112,6 +117,8 @@ class DataConfig:
         if self.cache_episodes is not None and self.cache_episodes < 1:
             raise ValueError("cache_episodes must be >= 1 or None")
         self.mirror_families = tuple(self.mirror_families)
+        if self.mirror_in_view_only and not self.target_places:
+            raise ValueError("mirror_in_view_only needs target_places=True (the grounding labels say where it is)")
         bad = [f for f in self.mirror_families if f not in FAMILIES]
         if bad:
             raise ValueError(f"mirror_families: unknown task families {bad}; choose from {', '.join(FAMILIES)}")
@@ -438,6 +445,8 @@ class EpisodeDataset(Dataset):
         window = windows[t]
         reward, done = transition_end(t, T, dec.mc_return[t], span)
         images, actions = dec.step_frames[window], dec.actions[t]
+        if mirrored and self.cfg.mirror_in_view_only and dec.places[window[self.cfg.history - 1]] <= 0:
+            mirrored = False   # the search turns one way while the target is out of view: keep it so
         if mirrored:
             images, actions = mirror.mirror_frames(images), dec.mirrored_actions[t]
         sample = {
