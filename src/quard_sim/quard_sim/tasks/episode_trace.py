@@ -7,8 +7,8 @@ A success rate says that episodes failed; this says how.  Fed every policy tick
 * ``visible_frac``  - share of ticks on which the head camera shows at least ``MIN_VISIBLE_PX``
   pixels of the target, with what stands in front of it drawn (given ``pixels_of``, e.g.
   ``World.head_pixels_of``: one segmentation render, ~7 ms, per tick with the target's centre
-  ahead of the robot).  ``in_view_frac`` counts a target
-  behind go_avoid's obstacle as in view; this does not
+  ahead of the robot).  ``in_view_frac`` counts a target behind go_avoid's obstacle as in
+  view; this does not
 * ``spin_frac``     - share of ticks commanding a turn on the spot (|wz| > 0.2 rad/s, no walking)
 * ``first_seen_s``  - when the target first came into view (None: never)
 * ``min_dist_m`` / ``final_dist_m`` - distance from the target's surface (for stop: the ball's centre)
@@ -34,7 +34,7 @@ from quard_sim.tasks.success import TaskState, bearing
 
 HALF_FOV = ModelConfig().head_cam_half_view
 SPIN_WZ, WALK_V = 0.2, 0.1                                        # rad/s, m/s
-MIN_VISIBLE_PX = 4          # a 128 x 128 frame shows a 0.3 m object 8 m away on about 4 pixels
+MIN_VISIBLE_PX = 4          # a few pixels: a 0.3 m object 8 m away is ~4 pixels across at 128 x 128
 
 
 def turning_on_the_spot(commands) -> np.ndarray:
