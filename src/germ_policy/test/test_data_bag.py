@@ -11,7 +11,7 @@ import pytest
 
 from germ_policy.data import episode_bag as eb
 
-from episode_fixtures import episode_stream, write_episode
+from episode_fixtures import SEC, episode_stream, write_episode
 
 
 def test_round_trip_keeps_metadata_topics_and_data(tmp_path):
@@ -156,3 +156,20 @@ def test_plain_rosbags_and_mcap_libraries_decode_the_bag(tmp_path):
     assert topics == eb.TOPICS
     assert len(cmds) == 10 and cmds[-1].terminate == 1.0
     assert "germ.outcome: success" in metadata["rosbag2"]["serialized_metadata"]
+
+
+def test_a_recording_that_starts_late_still_dates_the_episode_start(tmp_path):
+    """The first episode status's elapsed time says when the episode began (the stop ball's
+    grounding labels need it), even when a recorder missed the first second."""
+    meta = eb.EpisodeMeta("late", family="stop", instruction="Stop the red ball.", seed=3, source="demo")
+    with eb.EpisodeBagWriter(tmp_path, meta) as w:
+        for topic, stamp, msg in episode_stream(meta, seconds=3.0):
+            if stamp >= SEC + SEC:                        # the first second (t0 = 1 s) is lost
+                w.write(topic, stamp, msg)
+        w.close(outcome="success", reward=1.0)
+    with eb.EpisodeBagReader(tmp_path / "late") as r:
+        steps = r.read_steps()
+    assert steps.frame_t[0] == 2 * SEC
+    assert steps.start_t == SEC
+    with eb.EpisodeBagReader(write_episode(tmp_path, "whole")) as r:
+        assert r.read_steps().start_t == SEC

@@ -9,7 +9,7 @@ import pytest
 from germ_policy.collect import CollectConfig, collect
 from germ_policy.data import episode_bag as eb
 from germ_policy.data.dataset import EpisodeDataset
-from germ_policy.data.grounding_labels import UNKNOWN, place_classes, target_xy
+from germ_policy.data.grounding_labels import BALL_CONTACT_M, UNKNOWN, place_classes, target_xy
 from quard_sim.tasks.scenes import episode_scene, make_scene
 
 from episode_fixtures import write_episode
@@ -46,9 +46,8 @@ def test_labels_follow_the_robot_turning_in_its_regenerated_scene(tmp_path):
 def test_episodes_without_a_fixed_target_place_get_no_labels(tmp_path):
     scene = episode_scene("go_to", 11)
     write_episode(tmp_path, "other_seed", family="go_to", seed=12, instruction=scene.instruction)  # no such scene
-    write_episode(tmp_path, "ball", family="stop", seed=3, instruction=episode_scene("stop", 3).instruction)
     ds = EpisodeDataset(tmp_path, progress=False, target_places=True)
-    assert len(ds) == 20
+    assert len(ds) == 10
     assert all(ds[i]["target_place"].eq(UNKNOWN).all() for i in range(len(ds)))
     assert "target_place" not in EpisodeDataset(tmp_path, progress=False)[0]   # off by default
     with pytest.raises(ValueError, match="target_places=True"):
@@ -70,3 +69,23 @@ def test_collected_bags_regenerate_the_scene_the_collector_ran(tmp_path, seed):
     b = math.atan2(live.target.xy[1] - y0, live.target.xy[0] - x0) - yaw0
     first = EpisodeDataset(tmp_path, progress=False, target_places=True)[0]["target_place"]
     assert first.tolist() == [int(place_classes(math.atan2(math.sin(b), math.cos(b))))] * 6
+
+
+def test_the_stop_ball_is_placed_where_it_has_rolled_until_the_robot_comes_near(tmp_path):
+    """Seed 24's ball comes within 0.6 m of the origin after 6 s, where the fixture's robot spins
+    (to the right: the ball's place then differs from its start's on 8 of those 30 frames)."""
+    scene = episode_scene("stop", 24)
+    write_episode(tmp_path, "ball", family="stop", seed=24, instruction=scene.instruction, seconds=8.0, spin=-SPIN)
+    places = EpisodeDataset(tmp_path, progress=False, target_places=True).episode_places(0)
+    t = 0.2 * np.arange(40)                   # step k's frame: camera frame 2k, 0.2 k s after the start
+    xy = scene.ball_roll(t)
+    rel = np.arctan2(xy[:, 1], xy[:, 0]) + SPIN * 50 * t
+    want = place_classes(np.arctan2(np.sin(rel), np.cos(rel)))
+    near = int(np.argmax(np.hypot(xy[:, 0], xy[:, 1]) < BALL_CONTACT_M))
+    assert near == 30
+    assert places[:near].tolist() == want[:near].tolist()
+    assert set(want[:near].tolist()) == {0, 1, 2, 3}      # the spin sweeps the ball through the view
+    assert (places[near:] == UNKNOWN).all()               # it may have been touched: no label
+    # The ball's start is not where it is: a label from the static start point differs.
+    still = np.arctan2(scene.target.xy[1], scene.target.xy[0]) + SPIN * 50 * t[:near]
+    assert place_classes(np.arctan2(np.sin(still), np.cos(still))).tolist() != places[:near].tolist()

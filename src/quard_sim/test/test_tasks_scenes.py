@@ -147,3 +147,27 @@ def test_every_target_of_every_family_compiles(split):
             s.add_to_spec(spec)
             m = spec.compile()
             assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, s.target.body) >= 0
+
+
+def test_ball_roll_follows_the_mujoco_ball():
+    """The stop ball's grounding labels come from Scene.ball_roll: it must be where MuJoCo's ball
+    is (the robot stands; the ball's line misses the start by 0.35 m or more)."""
+    from quard_sim.tasks.episode import Episode, EpisodeConfig
+
+    ep = Episode(EpisodeConfig(image_size=(32, 32)))
+    for seed in (0, 1, 5):
+        scene = ep.reset("stop", seed=seed)
+        w, t0 = ep.world, ep.world.time
+        times, true_xy = [], []
+        for _ in range(20):                       # 4 s
+            w.step(int(round(0.2 / w.dt)))
+            times.append(w.time - t0)
+            true_xy.append(ep.task_state().ball_xy)
+        err = np.linalg.norm(scene.ball_roll(times) - np.array(true_xy), axis=1)
+        assert err.max() < 0.04, (seed, err.round(3))
+        straight = np.linalg.norm(np.array(scene.target.xy) + np.outer(times, scene.target.velocity) - true_xy, axis=1)
+        assert straight[-1] > 0.15                 # it does slow down: a constant speed would be off
+    ep.world.close()
+    still = make_scene("stop", 0)
+    far = still.ball_roll([1e4, 2e4])
+    assert np.allclose(far[0], far[1])              # and it comes to rest

@@ -44,7 +44,7 @@ mirrored left-right, as further samples after the recorded ones: frames flipped,
 negated, the grounding label's left and right swapped (data/mirror.py says why that is the
 mirrored scene); ``mirrored`` says which a sample is.  With ``mirror_in_view_only`` a mirrored
 draw is served as recorded unless the target is in view in its current frame (grounding label
-left / centre / right; stop's ball has none): the expert searches by turning left, and a
+left / centre / right): the expert searches by turning left, and a
 mirrored search teaches the policy to search either way.
 
 A root may name the families to take from it: ``bags/demo@go_to,stop`` (``split_root``),
@@ -402,7 +402,7 @@ class EpisodeDataset(Dataset):
         if self.cfg.target_places:
             m = entry.episode
             places = grounding_labels.target_places(m.family, m.seed, m.instruction, steps.frame_t[per_step],
-                                                    steps.odom_t, steps.odom_pose)
+                                                    steps.odom_t, steps.odom_pose, steps.start_t)
         if self.cfg.image_size is not None and frames.shape[1:3] != (self.cfg.image_size,) * 2:
             import cv2  # only needed when resizing
             s = self.cfg.image_size

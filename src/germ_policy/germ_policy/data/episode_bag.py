@@ -438,7 +438,7 @@ class EpisodeBagReader:
     def read_steps(self, odom: bool = False) -> "EpisodeSteps":
         """Decode what training needs: frames, commands (one per policy tick), final status;
         with ``odom`` also the base poses (for the grounding labels)."""
-        frames, frame_t, cmds, cmd_t, expert, final = [], [], [], [], [], None
+        frames, frame_t, cmds, cmd_t, expert, final, start_t = [], [], [], [], [], None, None
         pose_t, pose = [], []
         topics = (IMAGE_TOPIC, COMMAND_TOPIC, STATUS_TOPIC, EXPERT_TOPIC) + ((ODOM_TOPIC,) if odom else ())
         for topic, t, msg in self.messages(topics):
@@ -456,8 +456,11 @@ class EpisodeBagReader:
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
                 pose.append((p.x, p.y, q.x, q.y, q.z, q.w))
                 pose_t.append(t)
-            elif msg.state in OUTCOME_OF_STATE:
-                final = msg
+            else:                                     # episode status
+                if start_t is None:                   # its elapsed time dates the episode's start
+                    start_t = t - int(round(float(msg.elapsed) * 1e9))
+                if msg.state in OUTCOME_OF_STATE:
+                    final = msg
         if not frames or not cmds:
             raise BagError(f"{self.path.name}: no camera frames or no commands ({len(frames)} / {len(cmds)})")
         if final is None:
@@ -470,7 +473,8 @@ class EpisodeBagReader:
             reward=float(final.reward), outcome=OUTCOME_OF_STATE[final.state],
             expert_commands=np.stack(expert).astype(np.float32) if expert else None,
             odom_t=np.asarray(pose_t, dtype=np.int64) if odom else None,
-            odom_pose=np.asarray(pose, dtype=np.float64).reshape(-1, 6) if odom else None)
+            odom_pose=np.asarray(pose, dtype=np.float64).reshape(-1, 6) if odom else None,
+            start_t=int(start_t) if start_t is not None else int(frame_t[0]))
 
     def close(self) -> None:
         self._reader.close()
@@ -494,6 +498,7 @@ class EpisodeSteps:
     expert_commands: np.ndarray | None = None  # [T, 12] DAgger labels of the same ticks, if recorded
     odom_t: np.ndarray | None = None           # [P] ns, with read_steps(odom=True)
     odom_pose: np.ndarray | None = None        # [P, 6] x, y and the orientation quaternion x, y, z, w
+    start_t: int = 0                           # ns, the episode's start (its first status, less elapsed)
 
     def frame_index_per_step(self) -> np.ndarray:
         """For each command, the latest frame at or before it (the first frame if none yet)."""

@@ -11,7 +11,13 @@ the target's bearing comes from ``/odom`` at the step's camera frame.
           1 left          10 deg < bearing <= half view
           2 centre        |bearing| <= 10 deg
           3 right         -half view <= bearing < -10 deg
-    UNKNOWN (-1)          no label: a rolling ball (stop), or a scene that cannot be regenerated
+    UNKNOWN (-1)          no label: a scene that cannot be regenerated, or a stop ball that
+                          may have been touched
+
+Stop's ball rolls: its place comes from its free roll in the regenerated scene
+(``Scene.ball_roll``, a few cm from the MuJoCo ball) at the frame's time since the episode
+start, until the robot first comes within ``BALL_CONTACT_M`` of it; from then on a touch may
+have sent it elsewhere, and the episode's remaining frames get no label.
 
 The bearing ignores occlusion and distance, like ``benchmarks/grounding_probe.py``.
 """
@@ -28,7 +34,7 @@ PLACES = ("out of view", "left", "centre", "right")
 UNKNOWN = -1
 CENTRE_RAD = math.radians(10.0)
 HALF_VIEW_RAD = ModelConfig().head_cam_half_view
-MOVING_TARGET_FAMILIES = ("stop",)   # the ball rolls: its place is not in the scene description
+BALL_CONTACT_M = 0.6   # base centre to ball centre: nose 0.25 + ball 0.14, with room for the legs
 
 
 def place_classes(bearing_rad) -> np.ndarray:
@@ -39,13 +45,13 @@ def place_classes(bearing_rad) -> np.ndarray:
 
 
 @lru_cache(maxsize=4096)
-def target_xy(family: str, seed: int, instruction: str) -> tuple[float, float] | None:
-    """The named target's (x, y) in the regenerated scene of a collected episode, or None."""
+def _scene(family: str, seed: int, instruction: str):
+    """The regenerated scene of a collected episode, or None when none has its instruction."""
     from quard_sim.tasks import vocabulary as V
     from quard_sim.tasks.instructions import InstructionError, parse
     from quard_sim.tasks.scenes import episode_scene
 
-    if family not in V.FAMILIES or family in MOVING_TARGET_FAMILIES:
+    if family not in V.FAMILIES:
         return None
     try:
         gait = parse(instruction).gait
@@ -54,8 +60,15 @@ def target_xy(family: str, seed: int, instruction: str) -> tuple[float, float] |
     for split in V.SPLITS:
         scene = episode_scene(family, seed, split=split, gait=gait)
         if scene.instruction == instruction:
-            return scene.target.xy
+            return scene
     return None
+
+
+def target_xy(family: str, seed: int, instruction: str) -> tuple[float, float] | None:
+    """The named target's (x, y) in the regenerated scene of a collected episode (for stop: where
+    the ball starts), or None."""
+    scene = _scene(family, int(seed), instruction)
+    return None if scene is None else scene.target.xy
 
 
 def yaw_of(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -65,15 +78,28 @@ def yaw_of(quat_xyzw: np.ndarray) -> np.ndarray:
 
 
 def target_places(family: str, seed: int, instruction: str, frame_t: np.ndarray, odom_t: np.ndarray,
-                  odom_pose: np.ndarray) -> np.ndarray:
+                  odom_pose: np.ndarray, start_t: int | None = None) -> np.ndarray:
     """Place class of the named target in each frame (stamps ``frame_t``, ns), from the latest
     odometry pose (x, y, quaternion x, y, z, w; ``EpisodeSteps.odom_pose``) at or before it;
-    all UNKNOWN when the episode cannot be labelled."""
+    all UNKNOWN when the episode cannot be labelled.  Stop needs ``start_t`` (ns, the episode's
+    start: ``EpisodeSteps.start_t``) to know how far the ball has rolled."""
     frame_t = np.asarray(frame_t)
-    xy = target_xy(family, int(seed), instruction)
-    if xy is None or len(odom_t) == 0:
-        return np.full(len(frame_t), UNKNOWN, dtype=np.int64)
+    scene = _scene(family, int(seed), instruction)
+    unknown = np.full(len(frame_t), UNKNOWN, dtype=np.int64)
+    ball = scene is not None and bool(scene.by_role("ball"))
+    if scene is None or len(odom_t) == 0 or (ball and start_t is None):
+        return unknown
     k = np.clip(np.searchsorted(odom_t, frame_t, side="right") - 1, 0, len(odom_t) - 1)
-    d = np.asarray(xy)[None, :] - odom_pose[k, :2]
+    base = odom_pose[k, :2]
+    if ball:
+        xy = scene.ball_roll((frame_t - start_t) * 1e-9)
+    else:
+        xy = np.asarray(scene.target.xy)[None, :]
+    d = xy - base
     b = np.arctan2(d[:, 1], d[:, 0]) - yaw_of(odom_pose[k, 2:])
-    return place_classes(np.arctan2(np.sin(b), np.cos(b)))
+    places = place_classes(np.arctan2(np.sin(b), np.cos(b)))
+    if ball:    # once the robot may have touched the ball, its free roll says nothing
+        near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < BALL_CONTACT_M)
+        if len(near):
+            places[near[0]:] = UNKNOWN
+    return places

@@ -43,7 +43,7 @@ class SceneConfig:
     ball_speed: tuple[float, float] = (0.5, 0.9)
     ball_aim: tuple[float, float] = (0.35, 1.2)  # the ball's line misses the start by this (either side),
                                             # so a robot that stands still is rarely hit: it must move
-    ball_rolling_friction: float = 0.0005   # m; slows the ball a little (~0.02 m/s^2)
+    ball_rolling_friction: float = 0.0005   # m; slows the ball a little (0.025 m/s^2, Scene.ball_roll)
     letter_boxes: tuple[int, int] = (2, 4)
     letter_dist: tuple[float, float] = (1.8, 2.4)
     letter_half: float = 0.2
@@ -104,6 +104,22 @@ class Scene:
 
     def by_role(self, role: str) -> list[SceneObject]:
         return [o for o in self.objects if o.role == role]
+
+    def ball_roll(self, t) -> np.ndarray:
+        """Where the ball is [N, 2] at times ``t`` (s since the episode start) while nothing
+        touches it: a straight roll at constant deceleration until it lies still.  A rolling
+        solid sphere slows by g * mu_r / (1.4 r) (MuJoCo's rolling friction mu_r; 0.025 m/s^2
+        here), within 4 cm of the MuJoCo ball over its first 4 s (test_tasks_scenes.py)."""
+        ball = self.by_role("ball")[0]
+        v = np.asarray(ball.velocity, dtype=np.float64)
+        speed = float(np.linalg.norm(v))
+        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, None)
+        if speed == 0.0:
+            return np.broadcast_to(np.asarray(ball.xy, dtype=np.float64), (len(t), 2)).copy()
+        decel = 9.81 * self.cfg.ball_rolling_friction / (1.4 * self.cfg.ball_radius)
+        t = np.minimum(t, speed / decel)                  # it lies still from then on
+        s = speed * t - 0.5 * decel * t * t
+        return np.asarray(ball.xy)[None, :] + (v / speed)[None, :] * s[:, None]
 
     # ------------------------------------------------------------------ MuJoCo
     def add_to_spec(self, spec: mujoco.MjSpec) -> None:
