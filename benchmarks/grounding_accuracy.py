@@ -3,7 +3,8 @@
     python benchmarks/grounding_accuracy.py --run runs/v8/rt1_ground [--data bags/germ_v3/heldout]
 
 Runs the trained model's encoder (FiLM on the instruction, TokenLearner) and the run's
-grounding head (``grounding_head.safetensors`` beside its latest checkpoint) on every step
+grounding head (``grounding_head.safetensors`` beside its latest checkpoint, or the model's
+own place head when it was trained with ``--set place_token=true``) on every step
 frame of the episodes under ``--data`` and compares the predicted place (out of view / left /
 centre / right) with the label from the regenerated scene and /odom
 (data/grounding_labels.py).  Prints the accuracy per family and the confusion table; the
@@ -36,13 +37,16 @@ def main() -> None:
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     ckpt = resolve_checkpoint(a.run)
-    head_file = ckpt.parent / "grounding_head.safetensors"
-    if not head_file.is_file():
-        raise SystemExit(f"{a.run}: no grounding_head.safetensors beside {ckpt} (trained without --grounding-weight?)")
     model = load_pretrained(ckpt).eval()
-    state = load_file(str(head_file))
-    head = torch.nn.Linear(state["weight"].shape[1], state["weight"].shape[0])
-    head.load_state_dict(state)
+    if model.config.place_token:             # the model's own place head
+        head = model.place_head
+    else:
+        head_file = ckpt.parent / "grounding_head.safetensors"
+        if not head_file.is_file():
+            raise SystemExit(f"{a.run}: no grounding_head.safetensors beside {ckpt} (trained without --grounding-weight?)")
+        state = load_file(str(head_file))
+        head = torch.nn.Linear(state["weight"].shape[1], state["weight"].shape[0])
+        head.load_state_dict(state)
     h = model.config.image_size[0]
     ds = EpisodeDataset(a.data or ["bags/germ_v3/heldout"], history=1, target_places=True, image_size=h)
     text = TextEncoder()

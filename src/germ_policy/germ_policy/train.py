@@ -14,7 +14,8 @@ One step, read top to bottom in ``TrainingObjective.forward``:
   * with ``--grounding-weight W`` (any model): + W x cross-entropy of a linear head that names
     the instructed target's place (out of view / left / centre / right) from each state
     frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
-    for --resume but is not part of the policy.
+    for --resume but is not part of the policy; with ``--set place_token=true`` it is the
+    model's own place head instead, whose output the action head reads.
   * with ``--keyframe-weight K``: the steps where a turn on the spot starts or ends weigh K
     times the others in the batch mean.  With an image history a policy can read its own
     last motion and copy it (the "copycat" problem of imitation with history, Wen et al.
@@ -233,7 +234,9 @@ class TrainingObjective(nn.Module):
             target.frozen_cache = model.frozen_cache  # same frozen weights: share the cache
             self.__dict__["target"] = target
         self.grounding_head = None
-        if cfg.grounding_weight > 0:
+        if model.config.place_token and cfg.grounding_weight <= 0:
+            raise ValueError("place_token needs grounding_weight > 0: the grounding loss trains its place head")
+        if cfg.grounding_weight > 0 and not model.config.place_token:   # else the model's own place head
             from .data.grounding_labels import PLACES
             c = model.config
             self.grounding_head = nn.Linear(c.tokens_per_image * c.d_model, len(PLACES))
@@ -283,11 +286,14 @@ class TrainingObjective(nn.Module):
 
     def _grounding_loss(self, tokens, target_place):
         """Cross-entropy of the target's place from each state frame's tokens, and its accuracy."""
-        if self.grounding_head is None:
+        if self.cfg.grounding_weight <= 0:
             return None
         if target_place is None:
             raise ValueError("grounding_weight > 0 needs target_place labels in the batch (episode bags)")
-        logits = self.grounding_head(tokens.flatten(2).float())          # [B, H, places]
+        if self.grounding_head is None:
+            logits = self.model.place_logits(tokens).float()              # [B, H, places]
+        else:
+            logits = self.grounding_head(tokens.flatten(2).float())
         labels = target_place.reshape(-1)
         known = labels >= 0
         if not bool(known.any()):  # e.g. a batch of stop episodes only
@@ -404,8 +410,8 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     It may also keep fewer history images: their tokens keep the position embeddings of the
     checkpoint's most recent frames; and space them differently (history_stride, history_ticks): the same
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
-    spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
-    which start at zero.  And it may have more decoder layers (num_layers): the new blocks go on top
+    spatial position code (spatial_position), the action bins' ordinal code (ordinal_action_code)
+    or the place token (place_token; a fresh place head, its embedding at zero), which start at zero.  And it may have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
     (the residual stream passes through) and the grown model decides exactly as the checkpoint."""
     saved = load_pretrained(resolve_checkpoint(path))
@@ -414,13 +420,13 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     shrinkable = ("frozen_blocks", "history")
     growable = ("num_layers",)
     spacing = ("history_stride", "history_ticks")
-    added = ("spatial_position", "ordinal_action_code")   # off in the checkpoint, on here
+    added = ("spatial_position", "ordinal_action_code", "place_token")   # off in the checkpoint, on here
     if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks, frozen_blocks and history downwards,"
-                         " num_layers upwards, and spatial_position / ordinal_action_code switched on may differ)")
+                         " num_layers upwards, and spatial_position / ordinal_action_code / place_token switched on may differ)")
     if any(k in diff for k in spacing):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
@@ -448,6 +454,11 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     if "ordinal_action_code" in diff:
         state["action_code"] = objective.model.action_code.detach().clone()  # zeros
         print("train: the ordinal code of the action bins added, starting at zero")
+    if "place_token" in diff:
+        for part in ("place_head", "place_embed"):
+            for k, v in getattr(objective.model, part).state_dict().items():
+                state[f"{part}.{k}"] = v.detach().clone()
+        print("train: the place token added: a fresh place head, its embedding starting at zero")
     if "num_layers" in diff:
         fresh = objective.model.state_dict()
         for i in range(theirs["num_layers"], ours["num_layers"]):

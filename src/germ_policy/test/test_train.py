@@ -491,3 +491,41 @@ def test_grounding_loss_reaches_the_encoder():
     assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
     none, _ = objective._grounding_loss(tokens.detach(), torch.full((2, cfg.history), -1))
     assert none.item() == 0.0
+
+
+def test_the_place_token_starts_as_the_checkpoint_and_feeds_the_named_place_to_the_action_head(tmp_path):
+    """--init CKPT --set place_token=true: same Q-values at the start (the embedding is zero); the
+    grounding loss trains the model's own place head (no separate one); once the embedding is
+    trained, what that head says about the current frame changes the action logits."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config("germ", cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("germ", place_token=True, cache_frozen_features=False))
+    objective = TrainingObjective(dst, TrainConfig(grounding_weight=1.0, aux_weight=0.0))
+    init_weights(str(tmp_path / "ckpt"), objective)
+    assert objective.grounding_head is None and dst.place_embed.weight.abs().sum() == 0
+    images, text, actions = random_batch(dst.config, frames=6)
+    dst.eval()
+    with torch.no_grad():
+        tokens = src.frame_tokens(images, text)
+        torch.testing.assert_close(dst(tokens, actions)[0], src(tokens, actions)[0])
+    labels = torch.full((tokens.shape[0], dst.config.history), -1)
+    labels[:, -1] = 1
+    ce, _ = objective._grounding_loss(tokens, labels)
+    ce.backward()
+    assert dst.place_head.weight.grad.abs().sum() > 0
+    dst.zero_grad()
+    dst(tokens, actions)[0].sigmoid().mean().backward()
+    assert dst.place_embed.weight.grad.abs().sum() > 0          # the action loss reaches the embedding
+    with torch.no_grad():
+        dst.place_embed.weight.normal_()
+        base = dst(tokens, actions)[0]
+        dst.place_head.bias[:] = torch.tensor([0.0, 0.0, 0.0, 50.0])   # "right" in every frame
+        right = dst(tokens, actions)[0]
+    assert not torch.allclose(base, right)
+    with pytest.raises(ValueError, match="place_token needs grounding_weight"):
+        TrainingObjective(dst, TrainConfig(grounding_weight=0.0))
+    with pytest.raises(ValueError, match="place_token=True"):
+        src.place_logits(tokens)

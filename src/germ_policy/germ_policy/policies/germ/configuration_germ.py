@@ -45,6 +45,7 @@ MODELS = ("germ", "germ_no_moe", "germ_no_rl", "rt1")
 COMMAND_ORDER = tuple(range(12))                     # vx, vy, wz, theta1..3, ..., terminate
 TERMINATE_FIRST = (11,) + tuple(range(11))
 PRESETS = ("paper", "tiny")
+NUM_PLACES = 4   # the grounding labels' classes: out of view, left, centre, right (data/grounding_labels.py)
 
 
 @dataclass
@@ -85,6 +86,10 @@ class GermConfig:
     action_order: tuple[int, ...] = COMMAND_ORDER  # command dims in decode order (see above)
     ordinal_action_code: bool = False         # add a learnt smooth code of each bin's value to the
                                               # action input embeddings: neighbouring bins alike
+    place_token: bool = False                 # a head names the target's place in each frame (the
+                                              # grounding loss trains it) and its probabilities are
+                                              # added to that frame's tokens: where the target is, as
+                                              # an input the action head cannot miss
 
     def __post_init__(self):
         if self.model not in MODELS:

@@ -38,7 +38,7 @@ from ... import action_tokenizer
 from ...modules.film_efficientnet import FiLMEfficientNet
 from ...modules.token_learner import TokenLearner
 from ...modules.transformer import Decoder
-from .configuration_germ import GermConfig
+from .configuration_germ import NUM_PLACES, GermConfig
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -158,6 +158,14 @@ class GermModel(nn.Module):
         # shared by all bins; zero at the start, so a fine-tune begins at the checkpoint's policy.
         self.action_code = (nn.Parameter(torch.zeros(c.action_dims - 1, 2 * ORDINAL_FREQS + 1, c.d_model))
                             if c.ordinal_action_code else None)
+        # Place token: the target's place (data/grounding_labels.py) read from each frame's tokens
+        # and fed back into them.  Its embedding starts at zero, so a fine-tune begins at the
+        # checkpoint's policy.
+        self.place_head = nn.Linear(c.tokens_per_image * c.d_model, NUM_PLACES) if c.place_token else None
+        self.place_embed = nn.Linear(NUM_PLACES, c.d_model) if c.place_token else None
+        if self.place_embed is not None:
+            nn.init.zeros_(self.place_embed.weight)
+            nn.init.zeros_(self.place_embed.bias)
         self.num_prefix = c.history * c.tokens_per_image
         self.pos_embed = nn.Parameter(torch.zeros(self.num_prefix + c.action_dims, c.d_model))
         self.decoder = Decoder(c.d_model, c.num_layers, c.num_heads, c.use_moe, c.expert_hidden,
@@ -196,11 +204,21 @@ class GermModel(nn.Module):
         c = self.config
         return f"{c.backbone}|pretrained={c.pretrained_backbone}|{c.image_size[0]}x{c.image_size[1]}|frozen={c.frozen_blocks}"
 
+    def place_logits(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Tokens [B, F, S, d] -> logits [B, F, NUM_PLACES] of the target's place in each frame
+        (``place_token`` models only)."""
+        if self.place_head is None:
+            raise ValueError("place_logits needs a model with place_token=True")
+        return self.place_head(tokens.flatten(2))
+
     # ---- tokens -> per-dim logits ----
     def _prefix(self, tokens: torch.Tensor) -> torch.Tensor:
         B, F, S, d = tokens.shape
         if F * S != self.num_prefix:
             raise ValueError(f"expected {self.config.history} images x {S} tokens, got {F} images")
+        if self.place_head is not None:
+            place = torch.softmax(self.place_logits(tokens), dim=-1)
+            tokens = tokens + self.place_embed(place)[:, :, None, :]
         start = self.start_token.expand(B, 1, d)
         return torch.cat([tokens.reshape(B, F * S, d), start], dim=1) + self.pos_embed[: F * S + 1]
 
