@@ -420,7 +420,7 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     shrinkable = ("frozen_blocks", "history")
     growable = ("num_layers",)
     spacing = ("history_stride", "history_ticks")
-    added = ("spatial_position", "ordinal_action_code", "place_token")   # off in the checkpoint, on here
+    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std")   # off there, on here
     if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
@@ -454,11 +454,11 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     if "ordinal_action_code" in diff:
         state["action_code"] = objective.model.action_code.detach().clone()  # zeros
         print("train: the ordinal code of the action bins added, starting at zero")
-    if "place_token" in diff:
+    if "place_token" in diff:   # a fresh head; the embedding as the config starts it
         for part in ("place_head", "place_embed"):
             for k, v in getattr(objective.model, part).state_dict().items():
                 state[f"{part}.{k}"] = v.detach().clone()
-        print("train: the place token added: a fresh place head, its embedding starting at zero")
+        print(f"train: the place token added: a fresh place head, its embedding at std {ours['place_embed_std']}")
     if "num_layers" in diff:
         fresh = objective.model.state_dict()
         for i in range(theirs["num_layers"], ours["num_layers"]):

@@ -529,3 +529,8 @@ def test_the_place_token_starts_as_the_checkpoint_and_feeds_the_named_place_to_t
         TrainingObjective(dst, TrainConfig(grounding_weight=0.0))
     with pytest.raises(ValueError, match="place_token=True"):
         src.place_logits(tokens)
+    big = GermModel(small_config("germ", place_token=True, place_embed_std=0.5, cache_frozen_features=False))
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(big, TrainConfig(grounding_weight=1.0)))
+    assert big.place_embed.weight.std().item() == pytest.approx(0.5, rel=0.2)   # a start at token scale
+    with pytest.raises(ValueError, match="place_embed_std"):
+        small_config("germ", place_token=True, place_embed_std=float("nan"))

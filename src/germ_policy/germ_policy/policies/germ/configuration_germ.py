@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 
 MODELS = ("germ", "germ_no_moe", "germ_no_rl", "rt1")
@@ -90,6 +91,8 @@ class GermConfig:
                                               # grounding loss trains it) and its probabilities are
                                               # added to that frame's tokens: where the target is, as
                                               # an input the action head cannot miss
+    place_embed_std: float = 0.0              # its embedding's initial std: 0 = a fine-tune starts at
+                                              # the checkpoint's policy; the tokens' own is ~1
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -106,6 +109,8 @@ class GermConfig:
         if sorted(self.action_order) != list(range(self.action_dims)):
             raise ValueError(f"action_order must be a permutation of 0..{self.action_dims - 1}, "
                              f"got {self.action_order}")
+        if not (self.place_embed_std >= 0 and math.isfinite(self.place_embed_std)):
+            raise ValueError(f"place_embed_std must be a finite number >= 0, got {self.place_embed_std}")
 
     @property
     def history_offsets(self) -> tuple[int, ...]:

@@ -159,12 +159,14 @@ class GermModel(nn.Module):
         self.action_code = (nn.Parameter(torch.zeros(c.action_dims - 1, 2 * ORDINAL_FREQS + 1, c.d_model))
                             if c.ordinal_action_code else None)
         # Place token: the target's place (data/grounding_labels.py) read from each frame's tokens
-        # and fed back into them.  Its embedding starts at zero, so a fine-tune begins at the
-        # checkpoint's policy.
+        # and fed back into them.  Its embedding starts at zero (place_embed_std = 0), so a
+        # fine-tune begins at the checkpoint's policy; trained so, it stays ~200x smaller than the
+        # tokens (docs/results.md, twenty-ninth session), hence the option of a larger start.
         self.place_head = nn.Linear(c.tokens_per_image * c.d_model, NUM_PLACES) if c.place_token else None
         self.place_embed = nn.Linear(NUM_PLACES, c.d_model) if c.place_token else None
         if self.place_embed is not None:
-            nn.init.zeros_(self.place_embed.weight)
+            nn.init.normal_(self.place_embed.weight, std=c.place_embed_std) if c.place_embed_std > 0 \
+                else nn.init.zeros_(self.place_embed.weight)
             nn.init.zeros_(self.place_embed.bias)
         self.num_prefix = c.history * c.tokens_per_image
         self.pos_embed = nn.Parameter(torch.zeros(self.num_prefix + c.action_dims, c.d_model))
