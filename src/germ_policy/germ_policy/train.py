@@ -410,8 +410,9 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     It may also keep fewer history images: their tokens keep the position embeddings of the
     checkpoint's most recent frames; and space them differently (history_stride, history_ticks): the same
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
-    spatial position code (spatial_position), the action bins' ordinal code (ordinal_action_code)
-    or the place token (place_token; a fresh place head, its embedding at zero), which start at zero.  And it may have more decoder layers (num_layers): the new blocks go on top
+    spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
+    which start at zero, or the place token (place_token: a fresh place head, its embedding at zero
+    unless place_embed_std says otherwise).  And it may have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
     (the residual stream passes through) and the grown model decides exactly as the checkpoint."""
     saved = load_pretrained(resolve_checkpoint(path))

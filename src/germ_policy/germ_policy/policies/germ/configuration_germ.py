@@ -90,7 +90,7 @@ class GermConfig:
     place_token: bool = False                 # a head names the target's place in each frame (the
                                               # grounding loss trains it) and its probabilities are
                                               # added to that frame's tokens: where the target is, as
-                                              # an input the action head cannot miss
+                                              # an input of the decoder's own
     place_embed_std: float = 0.0              # its embedding's initial std: 0 = a fine-tune starts at
                                               # the checkpoint's policy; the tokens' own is ~1
 

@@ -165,8 +165,10 @@ class GermModel(nn.Module):
         self.place_head = nn.Linear(c.tokens_per_image * c.d_model, NUM_PLACES) if c.place_token else None
         self.place_embed = nn.Linear(NUM_PLACES, c.d_model) if c.place_token else None
         if self.place_embed is not None:
-            nn.init.normal_(self.place_embed.weight, std=c.place_embed_std) if c.place_embed_std > 0 \
-                else nn.init.zeros_(self.place_embed.weight)
+            if c.place_embed_std > 0:
+                nn.init.normal_(self.place_embed.weight, std=c.place_embed_std)
+            else:
+                nn.init.zeros_(self.place_embed.weight)
             nn.init.zeros_(self.place_embed.bias)
         self.num_prefix = c.history * c.tokens_per_image
         self.pos_embed = nn.Parameter(torch.zeros(self.num_prefix + c.action_dims, c.d_model))
