@@ -43,7 +43,7 @@ def test_labels_follow_the_robot_turning_in_its_regenerated_scene(tmp_path):
     assert ds.episode_places(0).tolist() == place_classes(np.radians((per_step + 180) % 360 - 180)).tolist()
 
 
-def test_episodes_without_a_fixed_target_place_get_no_labels(tmp_path):
+def test_episodes_whose_scene_cannot_be_regenerated_get_no_labels(tmp_path):
     scene = episode_scene("go_to", 11)
     write_episode(tmp_path, "other_seed", family="go_to", seed=12, instruction=scene.instruction)  # no such scene
     ds = EpisodeDataset(tmp_path, progress=False, target_places=True)
