@@ -62,7 +62,7 @@ from .data.mirror import MIRROR_FAMILIES
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
 from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
 from .rl.imitation_loss import demo_cross_entropy, imitation_loss
-from .rl.q_learning_loss import q_learning_loss, q_learning_targets
+from .rl.q_learning_loss import TD_LOSSES, q_learning_loss, q_learning_targets
 
 PAPER_DEMO_RATIO = 0.7569
 
@@ -96,6 +96,9 @@ class TrainConfig:
     alpha: float = 30.0                # weight of the conservative regulariser (unseen bins -> 0); it scales
                                        # a mean over 255 bins, and 1.0 was too weak to separate the gaits
                                        # (docs/germ_model.md)
+    td_loss: str = "mse"               # Q models: "mse" (the paper's) or "bce", the same two terms as sigmoid
+                                       # cross-entropies: same fixed point, a gradient that does not fade
+                                       # for bins near 0 (rl/q_learning_loss.py)
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
@@ -262,7 +265,8 @@ class TrainingObjective(nn.Module):
             gamma = self.cfg.gamma ** self.model.config.transition_ticks
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
                                          gamma, self.cfg.mc_lower_bound, valid)
-            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights)
+            loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights,
+                                            self.cfg.td_loss)
             if self.cfg.bc_weight > 0:
                 if is_demo is None:
                     raise ValueError("bc_weight > 0 needs the is_demo flags of the batch")
@@ -361,7 +365,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
-                "min_lr_fraction", "grad_clip", "gamma", "alpha", "target_tau", "mc_lower_bound", "aux_weight",
+                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "target_tau", "mc_lower_bound", "aux_weight",
                 "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
@@ -668,6 +672,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
     for name in _FLOAT_OPTIONS:
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
+    p.add_argument("--td-loss", choices=TD_LOSSES, default=d.td_loss,
+                   help="Q models' TD and conservative terms: mse (the paper's) or bce (sigmoid cross-entropy)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--text-cache", default=None)
     p.add_argument("--frozen-cache", default=None, metavar="FILE",
@@ -701,6 +707,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     if [f for f in mirror if f not in FAMILIES]:
         p.error(f"--mirror: unknown task families {[f for f in mirror if f not in FAMILIES]}; "
                 f"choose from {', '.join(FAMILIES)}")
+    if a.td_loss != d.td_loss and not model_cfg.use_q_learning:
+        p.error(f"--td-loss is the Q models' loss; {a.model} imitates")
     if a.bc_weight > 0 and not model_cfg.use_q_learning:
         p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     cfg = TrainConfig(
@@ -708,7 +716,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
         balance_families=a.balance_families, mirror=mirror, mirror_in_view_only=a.mirror_in_view_only,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
-        mc_lower_bound=not a.no_mc_lower_bound, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
+        mc_lower_bound=not a.no_mc_lower_bound, td_loss=a.td_loss, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
         **{k: getattr(a, k) for k in _INT_OPTIONS + _FLOAT_OPTIONS})
     return cfg

@@ -1,6 +1,7 @@
 import itertools
 
 import numpy as np
+import pytest
 import torch
 
 from germ_policy.rl.imitation_loss import demo_cross_entropy, imitation_loss
@@ -29,7 +30,8 @@ def chain_mdp(n_states=5, gamma=0.9):
     return data, q0, q1
 
 
-def test_q_learning_converges_to_the_optimal_q_of_a_chain_mdp():
+@pytest.mark.parametrize("td_loss", ["mse", "bce"])
+def test_q_learning_converges_to_the_optimal_q_of_a_chain_mdp(td_loss):
     torch.manual_seed(0)
     n, gamma = 5, 0.9
     data, q0_star, q1_star = chain_mdp(n, gamma)
@@ -46,7 +48,7 @@ def test_q_learning_converges_to_the_optimal_q_of_a_chain_mdp():
     for _ in range(1000):
         y = q_learning_targets(logits(target, s, a0), target[0][s2], r.float(), d.float(),
                                torch.zeros(len(data)), gamma)
-        loss, _ = q_learning_loss(logits(online, s, a0), actions, y, alpha=0.0)
+        loss, _ = q_learning_loss(logits(online, s, a0), actions, y, alpha=0.0, td_loss=td_loss)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -59,7 +61,8 @@ def test_q_learning_converges_to_the_optimal_q_of_a_chain_mdp():
     assert np.abs(q1 - q1_star[: n - 1]).max() < 0.05
 
 
-def test_conservative_term_lowers_unseen_bins_only():
+@pytest.mark.parametrize("td_loss", ["mse", "bce"])
+def test_conservative_term_lowers_unseen_bins_only(td_loss):
     B, D, K = 16, 2, 8
     actions = torch.full((B, D), 3)
     targets = torch.ones(B, D)
@@ -68,7 +71,7 @@ def test_conservative_term_lowers_unseen_bins_only():
         logits = torch.zeros(B, D, K, requires_grad=True)
         opt = torch.optim.Adam([logits], lr=0.1)
         for _ in range(200):
-            loss, m = q_learning_loss(logits, actions, targets, alpha)
+            loss, m = q_learning_loss(logits, actions, targets, alpha, td_loss=td_loss)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -78,6 +81,46 @@ def test_conservative_term_lowers_unseen_bins_only():
     assert torch.allclose(results[0.0][..., unseen], torch.tensor(0.5))   # no term: unseen bins untouched
     assert results[1.0][..., unseen].max() < 0.2                           # with it: pushed toward 0
     assert results[1.0][..., 3].min() > 0.8                                # the data bin still fits its target
+
+
+def test_both_td_losses_share_the_fixed_point_of_a_state_seen_with_two_actions():
+    # One state, 10 samples: 9 took bin 0, 1 took the rare bin 1, all with target 0.8.  Per bin the
+    # minimiser is Q = w_data y / (w_data + alpha' w_unseen), alpha' = alpha / 3 unseen bins.
+    actions = torch.tensor([[0]] * 9 + [[1]])
+    targets = torch.full((10, 1), 0.8)
+    alpha = 3.0
+    want = {0: 0.9 * 0.8 / (0.9 + 0.1), 1: 0.1 * 0.8 / (0.1 + 0.9)}
+    for td_loss in ("mse", "bce"):
+        shared = torch.zeros(1, 1, 4, requires_grad=True)
+        opt = torch.optim.Adam([shared], lr=0.05)
+        for _ in range(1500):
+            loss, _ = q_learning_loss(shared.expand(10, 1, 4), actions, targets, alpha, td_loss=td_loss)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        q = torch.sigmoid(shared.detach())[0, 0]
+        for b, v in want.items():
+            assert abs(q[b].item() - v) < 0.01, (td_loss, b, q)
+
+
+def test_the_cross_entropy_td_gradient_does_not_fade_for_a_bin_near_zero():
+    logits = torch.full((1, 1, 4), -6.0, requires_grad=True)   # Q = 0.0025, target 0.8
+    grads = {}
+    for td_loss in ("mse", "bce"):
+        logits.grad = None
+        loss, m = q_learning_loss(logits, torch.tensor([[1]]), torch.tensor([[0.8]]), 0.0, td_loss=td_loss)
+        loss.backward()
+        grads[td_loss] = logits.grad[0, 0, 1].item()
+    assert grads["bce"] < 0 and grads["mse"] < 0                      # both lift the data bin ...
+    assert grads["bce"] / grads["mse"] > 100                          # ... MSE through Q (1 - Q) only
+    torch.testing.assert_close(grads["bce"], torch.sigmoid(torch.tensor(-6.0)).item() - 0.8)
+    # a perfect fit scores 0 under both, as it does for the TD metric people read in the logs
+    fit = torch.logit(torch.tensor(0.8)).expand(1, 1, 4).clone()
+    for td_loss in ("mse", "bce"):
+        assert abs(q_learning_loss(fit, torch.tensor([[1]]), torch.tensor([[0.8]]), 0.0,
+                                   td_loss=td_loss)[1]["td_loss"].item()) < 1e-6
+    with pytest.raises(ValueError, match="td_loss"):
+        q_learning_loss(fit, torch.tensor([[1]]), torch.tensor([[0.8]]), 0.0, td_loss="huber")
 
 
 def test_targets_follow_the_paper_equations():
