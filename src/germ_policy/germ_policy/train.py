@@ -99,6 +99,9 @@ class TrainConfig:
     td_loss: str = "mse"               # Q models: "mse" (the paper's) or "bce", the same two terms as sigmoid
                                        # cross-entropies: same fixed point, a gradient that does not fade
                                        # for bins near 0 (rl/q_learning_loss.py)
+    neighbour_bins: int = 0            # Q models: bins within this many of the data bin are regressed to a tent
+                                       # below its target and spared the conservative term (0 = the paper's);
+                                       # a continuous action spread over many bins is otherwise held near 0
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
@@ -266,7 +269,7 @@ class TrainingObjective(nn.Module):
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
                                          gamma, self.cfg.mc_lower_bound, valid)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights,
-                                            self.cfg.td_loss)
+                                            self.cfg.td_loss, self.cfg.neighbour_bins)
             if self.cfg.bc_weight > 0:
                 if is_demo is None:
                     raise ValueError("bc_weight > 0 needs the is_demo flags of the batch")
@@ -365,7 +368,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
-                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "target_tau", "mc_lower_bound", "aux_weight",
+                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau", "mc_lower_bound", "aux_weight",
                 "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
@@ -640,7 +643,7 @@ def train(cfg: TrainConfig) -> Path:
 # ------------------------------------------------------------------------- CLI
 # TrainConfig fields that are plain --options of the same name.
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints",
-                "cache_episodes")
+                "cache_episodes", "neighbour_bins")
 _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
                   "keyframe_weight", "bc_weight", "grad_clip")
 
@@ -707,8 +710,10 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     if [f for f in mirror if f not in FAMILIES]:
         p.error(f"--mirror: unknown task families {[f for f in mirror if f not in FAMILIES]}; "
                 f"choose from {', '.join(FAMILIES)}")
-    if a.td_loss != d.td_loss and not model_cfg.use_q_learning:
-        p.error(f"--td-loss is the Q models' loss; {a.model} imitates")
+    if a.neighbour_bins < 0:
+        p.error("--neighbour-bins must be >= 0")
+    if (a.td_loss != d.td_loss or a.neighbour_bins) and not model_cfg.use_q_learning:
+        p.error(f"--td-loss and --neighbour-bins shape the Q models' loss; {a.model} imitates")
     if a.bc_weight > 0 and not model_cfg.use_q_learning:
         p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     cfg = TrainConfig(

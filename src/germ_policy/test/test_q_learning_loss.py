@@ -123,6 +123,51 @@ def test_the_cross_entropy_td_gradient_does_not_fade_for_a_bin_near_zero():
         q_learning_loss(fit, torch.tensor([[1]]), torch.tensor([[0.8]]), 0.0, td_loss="huber")
 
 
+def _fit_shared(actions, targets, K, **kw):
+    """Q of one state's bins after fitting every sample of it (Adam, to convergence)."""
+    shared = torch.zeros(1, 1, K, requires_grad=True)
+    opt = torch.optim.Adam([shared], lr=0.05)
+    for _ in range(1500):
+        loss, _ = q_learning_loss(shared.expand(len(actions), 1, K), actions, targets, **kw)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return torch.sigmoid(shared.detach())[0, 0]
+
+
+def test_neighbour_bins_lift_an_action_spread_over_many_bins_and_keep_a_single_bin_peaked():
+    K = 64
+    # 24 samples take bin 50 (a search turn: always one bin), 16 a corrective turn spread over bins 14..29
+    actions = torch.tensor([[50]] * 24 + [[b] for b in range(14, 30)])
+    targets = torch.full((40, 1), 0.8)
+    plain = _fit_shared(actions, targets, K, alpha=30.0)
+    near = _fit_shared(actions, targets, K, alpha=30.0, neighbour_bins=4)
+    spread = slice(14, 30)
+    assert plain[spread].max() < 0.1                                # each bin held down by all the others
+    assert near[spread].max() > 2.5 * plain[spread].max()           # pooled over its neighbours
+    assert near.argmax() == 50 and plain.argmax() == 50             # the frequent bin still wins here ...
+    # ... and where the data always takes one bin, the neighbours form a tent below it: no ties
+    alone = _fit_shared(torch.tensor([[50]] * 8), torch.full((8, 1), 0.8), K, alpha=30.0, neighbour_bins=4)
+    torch.testing.assert_close(alone[48:53], torch.tensor([0.48, 0.64, 0.8, 0.64, 0.48]), atol=0.01, rtol=0)
+    assert alone[:45].max() < 0.05 and alone[56:].max() < 0.05    # beyond the tent: pushed to 0
+
+
+def test_neighbour_bins_change_nothing_for_a_flag_and_reject_negative_widths():
+    torch.manual_seed(0)
+    B, K = 6, 16
+    valid = torch.zeros(1, K, dtype=torch.bool)
+    valid[0, [0, K - 1]] = True                              # a flag: bins 0 and K-1 only
+    logits, actions = torch.randn(B, 1, K), torch.tensor([[0], [K - 1]] * 3)
+    targets = torch.rand(B, 1)
+    base, m0 = q_learning_loss(logits, actions, targets, 30.0, valid)
+    for k in (1, 3, K // 2):                                 # neighbours beyond the ends or invalid: ignored
+        loss, m = q_learning_loss(logits, actions, targets, 30.0, valid, neighbour_bins=k)
+        torch.testing.assert_close(loss, base)
+        torch.testing.assert_close(m["conservative_loss"], m0["conservative_loss"])
+    with pytest.raises(ValueError, match="neighbour_bins"):
+        q_learning_loss(logits, actions, targets, 30.0, valid, neighbour_bins=-1)
+
+
 def test_targets_follow_the_paper_equations():
     torch.manual_seed(0)
     B, D, K = 4, 3, 5

@@ -263,8 +263,9 @@ def test_bc_weight_adds_the_demonstrations_cross_entropy_to_the_q_loss():
     assert parse_args(["--bc-weight", "0.1"]).bc_weight == 0.1
 
 
-def test_td_loss_bce_trains_the_q_models_on_the_cross_entropy_terms():
-    """--td-loss bce: the objective's TD and conservative terms are the sigmoid cross-entropies."""
+def test_td_loss_and_neighbour_bins_reach_the_q_models_loss():
+    """--td-loss bce: the TD and conservative terms are sigmoid cross-entropies; --neighbour-bins adds
+    the data bins' neighbours to the TD term."""
     torch.manual_seed(0)
     model = GermModel(small_config("germ_no_moe", cache_frozen_features=False)).eval()
     images, text, actions = random_batch(model.config)
@@ -272,10 +273,13 @@ def test_td_loss_bce_trains_the_q_models_on_the_cross_entropy_terms():
     zeros = torch.zeros(2)
     mse = TrainingObjective(model, TrainConfig())
     bce = TrainingObjective(model, TrainConfig(td_loss="bce"))
-    bce.__dict__["target"] = mse.target
+    near = TrainingObjective(model, TrainConfig(neighbour_bins=8))
+    bce.__dict__["target"] = near.__dict__["target"] = mse.target
     with torch.no_grad():
         loss_mse, m_mse = mse(images, text, actions, zeros, zeros, zeros)
         loss_bce, m_bce = bce(images, text, actions, zeros, zeros, zeros)
+        _, m_near = near(images, text, actions, zeros, zeros, zeros)
+    assert m_near["td_loss"] > m_mse["td_loss"] and m_near["target_mean"] == m_mse["target_mean"]   # + neighbours
     assert not torch.isclose(loss_mse, loss_bce)
     assert m_bce["td_loss"] != m_mse["td_loss"] and m_bce["target_mean"] == m_mse["target_mean"]
     assert m_bce["conservative_loss"] > m_mse["conservative_loss"]   # -log(1 - Q) > Q^2 / 2 on (0, 1)
@@ -285,6 +289,10 @@ def test_td_loss_bce_trains_the_q_models_on_the_cross_entropy_terms():
         parse_args(["--td-loss", "huber"])
     with pytest.raises(SystemExit):
         parse_args(["--model", "rt1", "--td-loss", "bce"])
+    assert parse_args(["--neighbour-bins", "8"]).neighbour_bins == 8
+    for bad in (["--neighbour-bins", "-1"], ["--model", "rt1", "--neighbour-bins", "8"]):
+        with pytest.raises(SystemExit):
+            parse_args(bad)
 
 
 def test_a_strided_history_discounts_its_transition_once_per_tick(monkeypatch):

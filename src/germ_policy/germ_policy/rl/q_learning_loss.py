@@ -21,6 +21,15 @@ Q (1 - Q), which is small exactly where a rare action's bin has been pushed near
 conservative term in similar states, so the few samples that should lift it barely count;
 the cross-entropy's, Q - y, does not fade (as imitation's does not: p - 1).
 
+``neighbour_bins=k`` > 0: the bins within k of the data bin count as partly seen.  A bin d
+away, with w = 1 - |d| / (k + 1), is regressed to w * y with weight w and left out of the
+conservative term (d = 0 is the data bin: target y, weight 1).  Why: a continuous action spreads
+over many bins (the stop expert's right turns over ~40 bins, none on more than 1 % of the steps,
+while its search turn is always one bin), so with k = 0 each of them is the data bin of a few
+samples and an unseen bin of every similar one, and the conservative term holds them all near 0;
+pooled over neighbours they add up.  The tent target keeps the data bin the unique maximum where
+the data always takes one bin (a gait, the search turn), so the greedy bin does not wander.
+
 ``valid`` [D, K] (optional) marks the bins a dim can take: terminate is a flag that
 only uses bins 0 and K-1.  Maxima and the conservative mean run over valid bins only.
 Averaged over all 255 other bins, the push on "terminate" at the ~98 % of steps where the
@@ -63,7 +72,7 @@ TD_LOSSES = ("mse", "bce")
 def q_learning_loss(logits: torch.Tensor, actions: torch.Tensor, targets: torch.Tensor,
                     alpha: float, valid: torch.Tensor | None = None,
                     weights: torch.Tensor | None = None,
-                    td_loss: str = "mse") -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                    td_loss: str = "mse", neighbour_bins: int = 0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """TD loss (MSE or sigmoid cross-entropy) + conservative regulariser.
 
     logits:  [B, D, K] online net, teacher-forced with the dataset bins
@@ -72,26 +81,39 @@ def q_learning_loss(logits: torch.Tensor, actions: torch.Tensor, targets: torch.
     valid:   [D, K]    bins each dim can take (default: all)
     weights: [B]       per-sample weights of the batch mean (default: equal)
     td_loss: "mse" (the paper's) or "bce" (see the module docstring)
+    neighbour_bins: k, the bins within k of the data bin count as partly seen (module docstring)
     Returns (loss, metrics).
     """
     if td_loss not in TD_LOSSES:
         raise ValueError(f"td_loss must be one of {TD_LOSSES}, got {td_loss!r}")
+    if neighbour_bins < 0:
+        raise ValueError(f"neighbour_bins must be >= 0, got {neighbour_bins}")
     B, D, K = logits.shape
     q = torch.sigmoid(logits)                                                           # [B, D, K]
-    logit_data = logits.gather(-1, actions[..., None]).squeeze(-1)                      # [B, D]
-    q_data = torch.sigmoid(logit_data)
-    unseen = torch.ones_like(q, dtype=torch.bool).scatter_(-1, actions[..., None], False)
+    q_data = q.gather(-1, actions[..., None]).squeeze(-1)                               # [B, D]
+    # The data bin and its neighbours: bins [B, D, 2k+1] and their TD weights.
+    offsets = torch.arange(-neighbour_bins, neighbour_bins + 1, device=actions.device)
+    near = actions[..., None] + offsets
+    near_w = (1.0 - offsets.abs() / (neighbour_bins + 1.0)) * ((near >= 0) & (near < K))
+    near = near.clamp(0, K - 1)
+    if valid is not None:
+        near_w = near_w * valid.to(near_w.dtype)[None].expand(B, D, K).gather(-1, near)
+    near_w[..., neighbour_bins] = 1.0                                                   # the data bin itself
+    # (a sum, not a plain scatter: the clamped indices at the ends repeat a real neighbour's)
+    unseen = torch.zeros_like(q).scatter_add_(-1, near, near_w) == 0
     if valid is not None:
         unseen &= valid.bool()
     n_unseen = unseen.sum(dim=-1).clamp(min=1)                                          # [B, D]
+    logit_near = logits.gather(-1, near)                                                # [B, D, 2k+1]
+    y = targets[..., None] * near_w                                                     # the tent: y at the data bin
     if td_loss == "mse":
-        td_per = 0.5 * (q_data - targets).pow(2)
+        td_near = 0.5 * (torch.sigmoid(logit_near) - y).pow(2)
         push = 0.5 * q.pow(2)
     else:   # less the target's own entropy, so a perfect fit scores 0 as the MSE does
-        td_per = (F.binary_cross_entropy_with_logits(logit_data, targets, reduction="none")
-                  - F.binary_cross_entropy(targets, targets, reduction="none"))
+        td_near = (F.binary_cross_entropy_with_logits(logit_near, y, reduction="none")
+                   - F.binary_cross_entropy(y, y, reduction="none"))
         push = F.softplus(logits)                                                       # -log(1 - Q)
-    td = weighted_mean(td_per.sum(dim=1), weights)
+    td = weighted_mean((td_near * near_w).sum(dim=(1, 2)), weights)
     conservative = weighted_mean((push * unseen).sum(dim=-1).div(n_unseen).sum(dim=1), weights)
     loss = td + alpha * conservative
     metrics = {
