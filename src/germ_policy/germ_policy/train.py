@@ -368,8 +368,8 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
-                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau", "mc_lower_bound", "aux_weight",
-                "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
+                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau",
+                "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
 
 
 def _jsonable(v):
