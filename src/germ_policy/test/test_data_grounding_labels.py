@@ -9,7 +9,8 @@ import pytest
 from germ_policy.collect import CollectConfig, collect
 from germ_policy.data import episode_bag as eb
 from germ_policy.data.dataset import EpisodeDataset
-from germ_policy.data.grounding_labels import BALL_CONTACT_M, UNKNOWN, place_classes, target_xy
+from germ_policy.data.grounding_labels import (BALL_CONTACT_M, PASS_CENTRE, PASS_LEFT, PASS_RIGHT, UNKNOWN,
+                                              ball_pass_sides, place_classes, target_xy)
 from quard_sim.tasks.scenes import episode_scene, make_scene
 
 from episode_fixtures import write_episode
@@ -89,3 +90,38 @@ def test_the_stop_ball_is_placed_where_it_has_rolled_until_the_robot_comes_near(
     # The ball's start is not where it is: a label from the static start point differs.
     still = np.arctan2(scene.target.xy[1], scene.target.xy[0]) + SPIN * 50 * t[:near]
     assert place_classes(np.arctan2(np.sin(still), np.cos(still))).tolist() != places[:near].tolist()
+
+
+def _standing(x, y, yaw, seconds=6.0):
+    """Frame stamps at 5 Hz and one odometry pose (a robot standing still), ns."""
+    frame_t = (np.arange(0.0, seconds, 0.2) * 1e9).astype(np.int64)
+    pose = np.array([[x, y, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]])
+    return frame_t, np.zeros(1, dtype=np.int64), pose
+
+
+@pytest.mark.parametrize("offset, side", [(0.5, PASS_LEFT), (0.25, PASS_LEFT), (0.15, PASS_CENTRE),
+                                          (-0.15, PASS_CENTRE), (-0.5, PASS_RIGHT)])
+def test_the_ball_passes_on_the_side_its_line_misses_the_robot(offset, side):
+    """A robot 0.5 m to the left of the ball's line (looking along the roll) faces the coming ball
+    with the line on its left hand, and the other way round; within 0.2 m it passes through the
+    robot; once the ball is level with it, or out of view, no label."""
+    scene = episode_scene("stop", 24)
+    ball = scene.by_role("ball")[0]
+    u = np.asarray(ball.velocity) / np.linalg.norm(ball.velocity)
+    n = np.array([-u[1], u[0]])                          # the line's left, looking along the roll
+    p0 = np.asarray(ball.xy)
+    roll = float(np.linalg.norm(scene.ball_roll([3.0])[0] - p0))   # where the ball is after 3 s
+    base = p0 + roll * u + offset * n
+    yaw = math.atan2(*(p0 - base)[::-1])                 # facing the ball's start
+    frame_t, odom_t, pose = _standing(*base, yaw)
+    labels = ball_pass_sides("stop", 24, scene.instruction, frame_t, odom_t, pose, start_t=0)
+    t = frame_t * 1e-9
+    ahead = (base - scene.ball_roll(t)) @ u > 0
+    assert ahead[0] and not ahead[-1]
+    assert (labels[ahead][:5] == side).all()             # the first frames: in view, coming
+    assert set(labels[ahead].tolist()) <= {side, UNKNOWN}
+    assert (labels[~ahead] == UNKNOWN).all()             # past the robot: nothing to step to
+    away, _, pose_away = _standing(*base, yaw + math.pi)
+    assert (ball_pass_sides("stop", 24, scene.instruction, away, odom_t, pose_away, 0) == UNKNOWN).all()
+    other = episode_scene("go_to", 11)
+    assert (ball_pass_sides("go_to", 11, other.instruction, frame_t, odom_t, pose, 0) == UNKNOWN).all()

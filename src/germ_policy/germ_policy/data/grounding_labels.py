@@ -19,6 +19,10 @@ Stop's ball rolls: its place comes from its free roll in the regenerated scene
 start, until the robot first comes within ``BALL_CONTACT_M`` of it; from then on a touch may
 have sent it elsewhere, and the episode's remaining frames get no label.
 
+Where the ball will *pass* (``ball_pass_sides``: left of the robot, through it, right; body
+frame) is the side the stop expert steps to, and no single frame shows it: the history's drift does.  It labels
+``benchmarks/ball_motion_probe.py``'s test of whether the image tokens carry that drift.
+
 The bearing ignores occlusion and distance, like ``benchmarks/grounding_probe.py``.
 """
 from __future__ import annotations
@@ -32,6 +36,8 @@ from quard_sim.robot_model import ModelConfig
 
 PLACES = ("out of view", "left", "centre", "right")
 UNKNOWN = -1
+PASS_LEFT, PASS_CENTRE, PASS_RIGHT = 1, 2, 3    # ball_pass_sides, numbered like the places
+PASS_CENTRE_M = 0.2   # the line passes this close to the base centre: no need to step (the nose is 0.25 m)
 CENTRE_RAD = math.radians(10.0)
 HALF_VIEW_RAD = ModelConfig().head_cam_half_view
 BALL_CONTACT_M = 0.6   # base centre to ball centre: nose 0.25 + ball 0.14, with room for the legs
@@ -45,7 +51,7 @@ def place_classes(bearing_rad) -> np.ndarray:
 
 
 @lru_cache(maxsize=4096)
-def _scene(family: str, seed: int, instruction: str):
+def regenerated_scene(family: str, seed: int, instruction: str):
     """The regenerated scene of a collected episode, or None when none has its instruction."""
     from quard_sim.tasks import vocabulary as V
     from quard_sim.tasks.instructions import InstructionError, parse
@@ -67,7 +73,7 @@ def _scene(family: str, seed: int, instruction: str):
 def target_xy(family: str, seed: int, instruction: str) -> tuple[float, float] | None:
     """The named target's (x, y) in the regenerated scene of a collected episode (for stop: where
     the ball starts), or None."""
-    scene = _scene(family, int(seed), instruction)
+    scene = regenerated_scene(family, int(seed), instruction)
     return None if scene is None else scene.target.xy
 
 
@@ -77,6 +83,48 @@ def yaw_of(quat_xyzw: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def poses_at(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The base (x, y) [N, 2] and heading [N] of the latest odometry pose at or before each frame."""
+    k = np.clip(np.searchsorted(odom_t, frame_t, side="right") - 1, 0, len(odom_t) - 1)
+    return odom_pose[k, :2], yaw_of(odom_pose[k, 2:])
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    return np.arctan2(np.sin(angle), np.cos(angle))
+
+
+def ball_pass_sides(family: str, seed: int, instruction: str, frame_t: np.ndarray, odom_t: np.ndarray,
+                    odom_pose: np.ndarray, start_t: int) -> np.ndarray:
+    """Where the stop ball's line will pass the robot, per frame: PASS_LEFT (1), PASS_CENTRE (2:
+    within PASS_CENTRE_M of the base centre), PASS_RIGHT (3), or UNKNOWN where no camera could
+    tell (the ball out of view, lying still or already past the robot) or nothing is known (not
+    a stop episode, the robot may have touched it).  Measured at the line's closest point to the
+    base, in the body frame: where the stop expert steps to; a frame shows only where the ball
+    is, the history how it drifts."""
+    frame_t = np.asarray(frame_t)
+    unknown = np.full(len(frame_t), UNKNOWN, dtype=np.int64)
+    scene = regenerated_scene(family, int(seed), instruction)
+    if scene is None or not scene.by_role("ball") or len(odom_t) == 0:
+        return unknown
+    base, yaw = poses_at(frame_t, odom_t, odom_pose)
+    t = (frame_t - start_t) * 1e-9
+    xy = scene.ball_roll(t)
+    rolling = np.hypot(*(scene.ball_roll(t + 0.05) - xy).T) > 1e-4
+    v = np.asarray(scene.by_role("ball")[0].velocity, dtype=np.float64)
+    u = v / max(float(np.linalg.norm(v)), 1e-12)
+    along = (base - xy) @ u                           # > 0: the ball still comes towards the base
+    closest = xy + along[:, None] * u[None, :] - base
+    side = -np.sin(yaw) * closest[:, 0] + np.cos(yaw) * closest[:, 1]   # body frame, left > 0
+    d = xy - base
+    in_view = np.abs(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw)) <= HALF_VIEW_RAD
+    out = np.where(side > PASS_CENTRE_M, PASS_LEFT, np.where(side >= -PASS_CENTRE_M, PASS_CENTRE, PASS_RIGHT))
+    out[~(rolling & (along > 0) & in_view)] = UNKNOWN
+    near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < BALL_CONTACT_M)
+    if len(near):
+        out[near[0]:] = UNKNOWN
+    return out
+
+
 def target_places(family: str, seed: int, instruction: str, frame_t: np.ndarray, odom_t: np.ndarray,
                   odom_pose: np.ndarray, start_t: int | None = None) -> np.ndarray:
     """Place class of the named target in each frame (stamps ``frame_t``, ns), from the latest
@@ -84,20 +132,18 @@ def target_places(family: str, seed: int, instruction: str, frame_t: np.ndarray,
     all UNKNOWN when the episode cannot be labelled.  Stop needs ``start_t`` (ns, the episode's
     start: ``EpisodeSteps.start_t``) to know how far the ball has rolled."""
     frame_t = np.asarray(frame_t)
-    scene = _scene(family, int(seed), instruction)
+    scene = regenerated_scene(family, int(seed), instruction)
     unknown = np.full(len(frame_t), UNKNOWN, dtype=np.int64)
     ball = scene is not None and bool(scene.by_role("ball"))
     if scene is None or len(odom_t) == 0 or (ball and start_t is None):
         return unknown
-    k = np.clip(np.searchsorted(odom_t, frame_t, side="right") - 1, 0, len(odom_t) - 1)
-    base = odom_pose[k, :2]
+    base, yaw = poses_at(frame_t, odom_t, odom_pose)
     if ball:
         xy = scene.ball_roll((frame_t - start_t) * 1e-9)
     else:
         xy = np.asarray(scene.target.xy)[None, :]
     d = xy - base
-    b = np.arctan2(d[:, 1], d[:, 0]) - yaw_of(odom_pose[k, 2:])
-    places = place_classes(np.arctan2(np.sin(b), np.cos(b)))
+    places = place_classes(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw))
     if ball:    # once the robot may have touched the ball, its free roll says nothing
         near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < BALL_CONTACT_M)
         if len(near):
