@@ -16,6 +16,11 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
     for --resume but is not part of the policy; with ``--set place_token=true`` it is the
     model's own place head instead, whose output the action head reads.
+  * with ``--pass-weight W`` (any model): + W x cross-entropy of a linear head that says, from
+    all the state frames' tokens, where the stop ball will pass the robot (left / through /
+    right: ``grounding_labels.ball_pass_sides``), a side no single frame shows; the policies
+    stepped to it at chance (benchmarks/ball_motion_probe.py).  A training device, like the
+    grounding head.
   * with ``--keyframe-weight K``: the steps where a turn on the spot starts or ends weigh K
     times the others in the batch mean.  With an image history a policy can read its own
     last motion and copy it (the "copycat" problem of imitation with history, Wen et al.
@@ -107,6 +112,8 @@ class TrainConfig:
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
     grounding_weight: float = 0.0      # weight of the auxiliary target-place loss on the image tokens
                                        # (0 = off); the policies did not learn which object is named
+    pass_weight: float = 0.0           # weight of the auxiliary loss naming where the stop ball will pass,
+                                       # from the whole image history's tokens (0 = off)
     keyframe_weight: float = 1.0       # loss weight of the steps that start or end a turn on the spot,
                                        # against the copycat problem (1 = off; data/dataset.py "keyframe")
     bc_weight: float = 0.0             # Q models: + this x cross-entropy of the demonstrations' bins over
@@ -130,8 +137,9 @@ class TrainConfig:
 # ------------------------------------------------------------------------- data
 def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
-        if cfg.grounding_weight > 0:
-            raise SystemExit("train: --grounding-weight needs episode bags (the synthetic toy data has no scenes)")
+        if cfg.grounding_weight > 0 or cfg.pass_weight > 0:
+            raise SystemExit("train: --grounding-weight and --pass-weight need episode bags (the synthetic toy "
+                             "data has no scenes)")
         if cfg.balance_families or cfg.mirror:
             raise SystemExit("train: --balance-families and --mirror need episode bags (the synthetic toy data "
                              "has no families)")
@@ -155,7 +163,7 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                           history_ticks=model_cfg.history_ticks, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes,
-                          target_places=cfg.grounding_weight > 0 or cfg.mirror_in_view_only,
+                          target_places=cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only,
                           mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only)
 
 
@@ -246,14 +254,19 @@ class TrainingObjective(nn.Module):
             from .data.grounding_labels import PLACES
             c = model.config
             self.grounding_head = nn.Linear(c.tokens_per_image * c.d_model, len(PLACES))
+        self.pass_head = None
+        if cfg.pass_weight > 0:   # left / through / right, from every state frame: the drift
+            c = model.config
+            self.pass_head = nn.Linear(c.history * c.tokens_per_image * c.d_model, 3)
 
     def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
-                is_demo=None):
+                is_demo=None, ball_pass=None):
         H = self.model.config.history
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
         logits, aux = self.model(tokens, actions)
         grounding = self._grounding_loss(tokens, target_place)
+        passing = self._pass_loss(tokens, ball_pass)
         weights = self._sample_weights(keyframe)
         if self.target is None:
             loss, metrics = imitation_loss(logits, actions, weights)
@@ -281,6 +294,9 @@ class TrainingObjective(nn.Module):
         if grounding is not None:
             metrics["grounding_loss"], metrics["grounding_accuracy"] = grounding[0].detach(), grounding[1]
             loss = loss + self.cfg.grounding_weight * grounding[0]
+        if passing is not None:
+            metrics["pass_loss"], metrics["pass_accuracy"] = passing[0].detach(), passing[1]
+            loss = loss + self.cfg.pass_weight * passing[0]
         return loss, metrics
 
     def _sample_weights(self, keyframe):
@@ -306,7 +322,27 @@ class TrainingObjective(nn.Module):
         if not bool(known.any()):  # e.g. a batch of stop episodes only
             zero = logits.sum() * 0.0
             return zero, zero.detach()
-        flat = logits.reshape(-1, logits.shape[-1])[known]
+        return self._known_cross_entropy(logits.reshape(-1, logits.shape[-1]), labels)
+
+    def _pass_loss(self, tokens, ball_pass):
+        """Cross-entropy of where the stop ball will pass, from all state frames' tokens, and its accuracy."""
+        if self.pass_head is None:
+            return None
+        if ball_pass is None:
+            raise ValueError("pass_weight > 0 needs ball_pass labels in the batch (episode bags)")
+        from .data.grounding_labels import PASS_LEFT
+        labels = ball_pass.reshape(-1)
+        return self._known_cross_entropy(self.pass_head(tokens.flatten(1).float()),
+                                         torch.where(labels >= 0, labels - PASS_LEFT, labels))
+
+    @staticmethod
+    def _known_cross_entropy(logits, labels):
+        """Cross-entropy and accuracy over the labels >= 0 (a zero that keeps the graph if none is)."""
+        known = labels >= 0
+        if not bool(known.any()):  # e.g. a batch without a labelled frame
+            zero = logits.sum() * 0.0
+            return zero, zero.detach()
+        flat = logits[known]
         ce = nn.functional.cross_entropy(flat, labels[known])
         return ce, (flat.argmax(-1) == labels[known]).float().mean()
 
@@ -339,6 +375,12 @@ def make_optimizer(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer
 
 
 # ------------------------------------------------------------------------- checkpoints
+def _saved_parts(objective: TrainingObjective) -> list[tuple[nn.Module | None, str]]:
+    """What a checkpoint holds besides the model and the optimizer (None: not in this run)."""
+    return [(objective.target, "target.safetensors"), (objective.grounding_head, "grounding_head.safetensors"),
+            (objective.pass_head, "pass_head.safetensors")]
+
+
 def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: torch.optim.Optimizer,
                     cfg: TrainConfig, keep: int) -> Path:
     name = f"step_{step:07d}"
@@ -347,7 +389,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_pretrained(objective.model, tmp / "model", extra={"step": step, "train": dataclasses.asdict(cfg)})
-    for part, file in ((objective.target, "target.safetensors"), (objective.grounding_head, "grounding_head.safetensors")):
+    for part, file in _saved_parts(objective):
         if part is not None:
             save_file({k: v.contiguous() for k, v in part.state_dict().items()}, str(tmp / file))
     st = opt.state_dict()
@@ -369,7 +411,8 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
                 "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau",
-                "mc_lower_bound", "aux_weight", "grounding_weight", "keyframe_weight", "bc_weight", "seed", "init")
+                "mc_lower_bound", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
+                "seed", "init")
 
 
 def _jsonable(v):
@@ -391,7 +434,7 @@ def load_checkpoint(run: Path, objective: TrainingObjective, opt: torch.optim.Op
             f"{k} was {saved_train[k]!r}, now {getattr(objective.cfg, k)!r}" for k in changed)
             + "; a resumed run must see the same data and hyper-parameters (only --steps may grow)")
     objective.model.load_state_dict(saved.state_dict())
-    for part, file in ((objective.target, "target.safetensors"), (objective.grounding_head, "grounding_head.safetensors")):
+    for part, file in _saved_parts(objective):
         if part is not None:
             part.load_state_dict(load_file(str(ckpt / file)))
     flat = load_file(str(ckpt / "optimizer.safetensors"))
@@ -526,7 +569,8 @@ class MetricsLog:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         keys = [k for k in ("loss", "td_loss", "conservative_loss", "ce_loss", "aux_loss", "q_data_mean",
-                            "bin_accuracy", "grounding_loss", "grounding_accuracy") if k in self.rows[-1]]
+                            "bin_accuracy", "grounding_loss", "grounding_accuracy", "pass_loss", "pass_accuracy")
+                if k in self.rows[-1]]
         fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
         steps = [int(r["step"]) for r in self.rows]
         for ax, k in zip(axes[0], keys):
@@ -605,9 +649,10 @@ def train(cfg: TrainConfig) -> Path:
         args = [batch[k].to(device) for k in ("images", "actions", "reward", "done", "mc_return")]
         images, actions, reward, done, mc = args
         places = batch["target_place"].to(device) if "target_place" in batch else None
+        passes = batch["ball_pass"].to(device) if "ball_pass" in batch else None
         with amp:
             loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device),
-                                batch["is_demo"].to(device))
+                                batch["is_demo"].to(device), passes)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
@@ -645,7 +690,7 @@ def train(cfg: TrainConfig) -> Path:
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints",
                 "cache_episodes", "neighbour_bins")
 _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
-                  "keyframe_weight", "bc_weight", "grad_clip")
+                  "pass_weight", "keyframe_weight", "bc_weight", "grad_clip")
 
 
 def parse_args(argv: list[str] | None) -> TrainConfig:

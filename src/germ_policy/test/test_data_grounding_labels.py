@@ -125,3 +125,33 @@ def test_the_ball_passes_on_the_side_its_line_misses_the_robot(offset, side):
     assert (ball_pass_sides("stop", 24, scene.instruction, away, odom_t, pose_away, 0) == UNKNOWN).all()
     other = episode_scene("go_to", 11)
     assert (ball_pass_sides("go_to", 11, other.instruction, frame_t, odom_t, pose, 0) == UNKNOWN).all()
+
+
+def test_samples_carry_where_the_ball_will_pass_seen_from_their_current_frame(tmp_path):
+    """The dataset's ``ball_pass`` is the current frame's pass side, left and right swapped in the
+    mirrored copy; the fixture's robot spins at the origin (yaw -SPIN per tick), so the side of
+    the fixed line changes as it turns, and a go_to sample has none."""
+    scene = episode_scene("stop", 24)
+    write_episode(tmp_path, "ball", family="stop", seed=24, instruction=scene.instruction, seconds=8.0, spin=-SPIN)
+    other = episode_scene("go_to", 11)
+    write_episode(tmp_path, "goto", family="go_to", seed=11, instruction=other.instruction, seconds=2.0)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True, mirror_families=("stop",))
+    ball = next(i for i, e in enumerate(ds.episodes) if e.meta["family"] == "stop")
+    t = 0.2 * np.arange(40)
+    xy, yaw = scene.ball_roll(t), -SPIN * 50 * t
+    u = np.asarray(scene.by_role("ball")[0].velocity) / np.linalg.norm(scene.by_role("ball")[0].velocity)
+    closest = xy - (xy @ u)[:, None] * u[None, :]            # the line's point nearest the origin
+    side = -np.sin(yaw) * closest[:, 0] + np.cos(yaw) * closest[:, 1]
+    recorded, mirrored = {}, {}
+    for i in range(len(ds)):
+        s = ds[i]
+        if ds.locate(i)[0] == ball:
+            (mirrored if s["mirrored"] else recorded)[s["step"]] = int(s["ball_pass"])
+        else:
+            assert int(s["ball_pass"]) == UNKNOWN
+    labelled = [k for k, v in recorded.items() if v != UNKNOWN]
+    assert len(labelled) >= 3
+    for k in labelled:
+        assert recorded[k] == (PASS_LEFT if side[k] > 0.2 else PASS_RIGHT if side[k] < -0.2 else PASS_CENTRE)
+    swap = {PASS_LEFT: PASS_RIGHT, PASS_RIGHT: PASS_LEFT, PASS_CENTRE: PASS_CENTRE, UNKNOWN: UNKNOWN}
+    assert mirrored == {k: swap[v] for k, v in recorded.items()}

@@ -470,8 +470,8 @@ def test_init_may_add_the_spatial_position_code_and_starts_from_the_same_policy(
 
 
 def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, text_cache):
-    """--grounding-weight: the target-place head learns from bag labels, is saved, and a resumed
-    run restores it; without bags (synthetic data) it is a clear error."""
+    """--grounding-weight (and --pass-weight): the target-place head learns from bag labels, is
+    saved, and a resumed run restores it; without bags (synthetic data) it is a clear error."""
     from episode_fixtures import write_episode
     from quard_sim.tasks.scenes import episode_scene
     scene = episode_scene("go_to", 11)
@@ -484,25 +484,28 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
 
     def cmd(steps, *extra):
         c = trainer_cmd(run, text_cache, "--steps", str(steps), "--save-every", "1", "--grounding-weight", "1.0",
-                        "--model", "rt1", "--demo-ratio", "-1", *extra)
+                        "--pass-weight", "1.0", "--model", "rt1", "--demo-ratio", "-1", *extra)
         i = c.index("--synthetic-episodes")
         return c[:i] + ["--data", str(bags)] + c[i + 2:]
 
     subprocess.run(cmd(2), check=True, env=env, capture_output=True, timeout=300)
     rows = (run / "metrics.csv").read_text().splitlines()
-    assert "grounding_loss" in rows[0] and "grounding_accuracy" in rows[0]
+    assert "grounding_loss" in rows[0] and "grounding_accuracy" in rows[0] and "pass_loss" in rows[0]
     ckpt = run / json.loads((run / "latest.json").read_text())["checkpoint"]
     head = load_file(str(ckpt / "grounding_head.safetensors"))
     assert head["weight"].shape == (4, SMALL["tokens_per_image"] * SMALL["d_model"])
-    assert "grounding_head.weight" not in final_weights(run)   # not part of the policy
+    passing = load_file(str(ckpt / "pass_head.safetensors"))
+    assert passing["weight"].shape == (3, small_config("rt1").history * SMALL["tokens_per_image"] * SMALL["d_model"])
+    assert not {"grounding_head.weight", "pass_head.weight"} & set(final_weights(run))   # not part of the policy
     out = subprocess.run(cmd(3, "--resume"), check=True, env=env, capture_output=True, text=True, timeout=300)
     assert f"resuming {run} at step 2" in out.stdout
     changed = subprocess.run(cmd(4, "--resume", "--grounding-weight", "0.5"), env=env, capture_output=True,
                              text=True, timeout=300)
     assert changed.returncode != 0 and "grounding_weight was 1.0" in changed.stderr
-    synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, "--grounding-weight", "1"), env=env,
-                               capture_output=True, text=True, timeout=300)
-    assert synthetic.returncode != 0 and "needs episode bags" in synthetic.stderr
+    for flag in ("--grounding-weight", "--pass-weight"):
+        synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, flag, "1"), env=env,
+                                   capture_output=True, text=True, timeout=300)
+        assert synthetic.returncode != 0 and "need episode bags" in synthetic.stderr
 
 
 def test_grounding_loss_reaches_the_encoder():
@@ -523,6 +526,31 @@ def test_grounding_loss_reaches_the_encoder():
     assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
     none, _ = objective._grounding_loss(tokens.detach(), torch.full((2, cfg.history), -1))
     assert none.item() == 0.0
+
+
+def test_pass_loss_reads_the_whole_history_and_reaches_the_encoder():
+    """--pass-weight: one label per sample (the ball's pass side, 1..3, or -1) scored by a head on
+    all state frames' tokens; an older frame's tokens change its logits, unlabelled samples
+    add nothing."""
+    torch.manual_seed(0)
+    cfg = small_config("rt1")
+    model = GermModel(cfg).train()
+    objective = TrainingObjective(model, TrainConfig(pass_weight=1.0, aux_weight=0.0))
+    images = torch.randint(0, 256, (2, cfg.history + 1, 64, 64, 3), dtype=torch.uint8)
+    tokens = model.frame_tokens(images[:, :cfg.history], torch.randn(2, cfg.text_dim))
+    ce, _ = objective._pass_loss(tokens, torch.tensor([3, -1]))       # right: class 2
+    ce.backward()
+    assert objective.pass_head.weight.grad.abs().sum() > 0
+    assert next(model.token_learner.parameters()).grad is not None
+    logits = objective.pass_head(tokens[0].flatten().detach())
+    assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
+    older = tokens[0].detach().clone()
+    older[0] += 1.0                                                   # the oldest frame only
+    assert not torch.allclose(objective.pass_head(older.flatten()), logits)
+    none, _ = objective._pass_loss(tokens.detach(), torch.tensor([-1, -1]))
+    assert none.item() == 0.0
+    with pytest.raises(ValueError, match="ball_pass labels"):
+        objective._pass_loss(tokens, None)
 
 
 def test_the_place_token_starts_as_the_checkpoint_and_feeds_the_named_place_to_the_action_head(tmp_path):

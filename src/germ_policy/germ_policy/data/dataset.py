@@ -27,6 +27,8 @@ skipped; they never stop a training run.
     mirrored    bool: the sample is a recorded one mirrored left-right (``mirror_families``)
     target_place int64 [history] (with ``target_places=True``): the named target's place in
                 each state frame, or -1 (data/grounding_labels.py)
+    ball_pass   int64 (with ``target_places=True``): where the stop ball will pass the robot seen
+                from the current frame, 1 left / 2 through / 3 right, or -1 (``ball_pass_sides``)
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
                 did the opposite) and does not terminate: where the search for the target
                 ends, the one step a policy that copies its own past motion gets wrong
@@ -302,6 +304,7 @@ class _Decoded:
     mc_return: np.ndarray     # [T] float32 (the episode's reward, discounted to each step)
     keyframe: np.ndarray | None = None  # [T] bool, see the module docstring
     places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
+    passes: np.ndarray | None = None  # [T] int64 stop-ball pass sides of the step frames
     mirrored_actions: np.ndarray | None = None  # [T, 12] bins of the mirrored commands
 
 
@@ -398,11 +401,13 @@ class EpisodeDataset(Dataset):
             raise BagError(f"{entry.name}: has {len(steps.commands)} steps, the index says {entry.steps}")
         per_step = steps.frame_index_per_step()
         frames = steps.frames[per_step]
-        places = None
+        places = passes = None
         if self.cfg.target_places:
             m = entry.episode
             places = grounding_labels.target_places(m.family, m.seed, m.instruction, steps.frame_t[per_step],
                                                     steps.odom_t, steps.odom_pose, steps.start_t)
+            passes = grounding_labels.ball_pass_sides(m.family, m.seed, m.instruction, steps.frame_t[per_step],
+                                                      steps.odom_t, steps.odom_pose, steps.start_t)
         if self.cfg.image_size is not None and frames.shape[1:3] != (self.cfg.image_size,) * 2:
             import cv2  # only needed when resizing
             s = self.cfg.image_size
@@ -417,7 +422,8 @@ class EpisodeDataset(Dataset):
             mirrored = action_tokenizer.encode(mirror.mirror_commands(commands))
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
                        mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
-                       keyframe=keyframes(commands), places=places, mirrored_actions=mirrored)
+                       keyframe=keyframes(commands), places=places, passes=passes,
+                       mirrored_actions=mirrored)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -465,6 +471,8 @@ class EpisodeDataset(Dataset):
         if dec.places is not None:
             places = dec.places[window[:self.cfg.history]]
             sample["target_place"] = torch.from_numpy(mirror.mirror_places(places) if mirrored else places.copy())
+            now = dec.passes[window[self.cfg.history - 1:self.cfg.history]]
+            sample["ball_pass"] = torch.from_numpy(mirror.mirror_places(now) if mirrored else now.copy())[0]
         return sample
 
 
