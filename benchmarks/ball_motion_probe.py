@@ -36,7 +36,7 @@ from germ_policy.policies.germ.modeling_germ import load_pretrained, resolve_che
 
 DEFAULT_TRAIN = ["bags/v28/demo", "bags/v28/demo2", "bags/v28/demo3", "bags/v28/dart2"]
 DEFAULT_TEST = ["bags/v28/heldout_stop"]
-L2_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+L2_GRID = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)   # x |w|^2 / steps: the history has 6144 features
 SIDES = ("left", "centre", "right")      # the probes' classes: ball_pass_sides less PASS_LEFT
 STEPPING = 0.05                          # m/s: the expert steps sideways
 
