@@ -508,14 +508,19 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
         assert synthetic.returncode != 0 and "need episode bags" in synthetic.stderr
 
 
-def test_grounding_loss_reaches_the_encoder():
-    """The auxiliary loss alone sends gradient into FiLM / TokenLearner, ignoring unlabelled frames."""
+def _auxiliary_setup(**train):
+    """A small rt1, its objective with these TrainConfig fields, and the tokens of 2 random samples."""
     torch.manual_seed(0)
     cfg = small_config("rt1")
     model = GermModel(cfg).train()
-    objective = TrainingObjective(model, TrainConfig(grounding_weight=1.0, aux_weight=0.0))
+    objective = TrainingObjective(model, TrainConfig(aux_weight=0.0, **train))
     images = torch.randint(0, 256, (2, cfg.history + 1, 64, 64, 3), dtype=torch.uint8)
-    tokens = model.frame_tokens(images[:, :cfg.history], torch.randn(2, cfg.text_dim))
+    return cfg, model, objective, model.frame_tokens(images[:, :cfg.history], torch.randn(2, cfg.text_dim))
+
+
+def test_grounding_loss_reaches_the_encoder():
+    """The auxiliary loss alone sends gradient into FiLM / TokenLearner, ignoring unlabelled frames."""
+    cfg, model, objective, tokens = _auxiliary_setup(grounding_weight=1.0)
     labels = torch.full((2, cfg.history), -1)
     labels[0, -1] = 2
     ce, acc = objective._grounding_loss(tokens, labels)
@@ -532,12 +537,7 @@ def test_pass_loss_reads_the_whole_history_and_reaches_the_encoder():
     """--pass-weight: one label per sample (the ball's pass side, 1..3, or -1) scored by a head on
     all state frames' tokens; an older frame's tokens change its logits, unlabelled samples
     add nothing."""
-    torch.manual_seed(0)
-    cfg = small_config("rt1")
-    model = GermModel(cfg).train()
-    objective = TrainingObjective(model, TrainConfig(pass_weight=1.0, aux_weight=0.0))
-    images = torch.randint(0, 256, (2, cfg.history + 1, 64, 64, 3), dtype=torch.uint8)
-    tokens = model.frame_tokens(images[:, :cfg.history], torch.randn(2, cfg.text_dim))
+    _, model, objective, tokens = _auxiliary_setup(pass_weight=1.0)
     ce, _ = objective._pass_loss(tokens, torch.tensor([3, -1]))       # right: class 2
     ce.backward()
     assert objective.pass_head.weight.grad.abs().sum() > 0
