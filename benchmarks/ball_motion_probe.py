@@ -156,18 +156,18 @@ def main() -> None:
         rows[f"{run}: tokens, current frame"] = probe(cur_tr, y_train, groups, cur_te, y_test)
         rows[f"{run}: tokens, {H} frames"] = probe(hist_tr, y_train, groups, hist_te, y_test)
     vy = stacked(test, "vy")
-    side = y_test != 1
+    side = y_test != SIDES.index("centre")
     stepping = side & (np.abs(vy) > STEPPING)
-    expert_side = float(((vy[stepping] < 0).astype(np.int64) * 2 == y_test[stepping]).mean())   # left: vy > 0
+    towards = np.where(vy > 0, SIDES.index("left"), SIDES.index("right"))     # vy > 0: to the left
+    expert_side = float((towards[stepping] == y_test[stepping]).mean())
     expert_still = float((np.abs(vy[~side]) <= STEPPING).mean())
     shares = np.bincount(y_test, minlength=len(SIDES)) / len(y_test)
 
     print(f"\nWhere the stop ball will pass, {len(y_train)} training steps ({len(train)} episodes), "
           f"{len(y_test)} test steps ({len(test)} episodes); {time.monotonic() - t0:.0f} s")
     print("test steps: " + ", ".join(f"{n} {f:.3f}" for n, f in zip(SIDES, shares))
-          + f"; the expert steps to the ball's side on {expert_side:.3f} of its {int(stepping.sum())} sideways left / right "
-          f"steps and stands "
-          f"(|vy| <= {STEPPING}) on {expert_still:.3f} of the centre ones\n")
+          + f"; the expert steps to the ball's side on {expert_side:.3f} of its {int(stepping.sum())} sideways "
+          f"left / right steps and stands (|vy| <= {STEPPING}) on {expert_still:.3f} of the centre ones\n")
     print(f"{'features':<72}{'L2':>8}{'train':>8}{'val':>8}{'test':>8}")
     for name, r in rows.items():
         print(f"{name:<72}{r['l2']:>8g}{r['train']:>8.3f}{r['val']:>8.3f}{r['test']:>8.3f}")

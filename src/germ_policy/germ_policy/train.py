@@ -317,12 +317,7 @@ class TrainingObjective(nn.Module):
             logits = self.model.place_logits(tokens).float()              # [B, H, places]
         else:
             logits = self.grounding_head(tokens.flatten(2).float())
-        labels = target_place.reshape(-1)
-        known = labels >= 0
-        if not bool(known.any()):  # e.g. a batch of stop episodes only
-            zero = logits.sum() * 0.0
-            return zero, zero.detach()
-        return self._known_cross_entropy(logits.reshape(-1, logits.shape[-1]), labels)
+        return self._known_cross_entropy(logits.reshape(-1, logits.shape[-1]), target_place.reshape(-1))
 
     def _pass_loss(self, tokens, ball_pass):
         """Cross-entropy of where the stop ball will pass, from all state frames' tokens, and its accuracy."""
@@ -339,7 +334,7 @@ class TrainingObjective(nn.Module):
     def _known_cross_entropy(logits, labels):
         """Cross-entropy and accuracy over the labels >= 0 (a zero that keeps the graph if none is)."""
         known = labels >= 0
-        if not bool(known.any()):  # e.g. a batch without a labelled frame
+        if not bool(known.any()):  # e.g. a batch without a labelled frame (or stop ball)
             zero = logits.sum() * 0.0
             return zero, zero.detach()
         flat = logits[known]

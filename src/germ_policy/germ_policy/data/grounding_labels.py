@@ -20,8 +20,9 @@ start, until the robot first comes within ``BALL_CONTACT_M`` of it; from then on
 have sent it elsewhere, and the episode's remaining frames get no label.
 
 Where the ball will *pass* (``ball_pass_sides``: left of the robot, through it, right; body
-frame) is the side the stop expert steps to, and no single frame shows it: the history's drift does.  It labels
-``benchmarks/ball_motion_probe.py``'s test of whether the image tokens carry that drift.
+frame) is the side the stop expert steps to, and no single frame shows it: the history's drift
+does.  It labels ``benchmarks/ball_motion_probe.py``'s test of whether the image tokens carry
+that drift, and ``germ train --pass-weight``'s auxiliary loss.
 
 The bearing ignores occlusion and distance, like ``benchmarks/grounding_probe.py``.
 """
