@@ -24,7 +24,7 @@ the cross-entropy's, Q - y, does not fade (as imitation's does not: p - 1).
 ``neighbour_bins=k`` > 0: the bins within k of the data bin count as partly seen.  A bin d
 away, with w = 1 - |d| / (k + 1), is regressed to w * y with weight w and left out of the
 conservative term (d = 0 is the data bin: target y, weight 1).  Why: a continuous action spreads
-over many bins (the stop expert's right turns over 34 bins, none on more than 1 % of the steps,
+over many bins (the stop expert's right turns over 34 bins, none on more than 9 % of them,
 while its search turn mostly takes one), so with k = 0 each of them is the data bin of a few
 samples and an unseen bin of every similar one, and the conservative term holds them all near 0;
 pooled over neighbours they add up.  The tent target keeps the data bin the unique maximum where
