@@ -38,6 +38,26 @@ def test_each_token_uses_exactly_its_top2_experts():
     assert len(used) > 2
 
 
+def test_decoding_path_follows_new_weights_dtypes_and_copies():
+    # The one-token path keeps views of each expert between calls: they must not go stale.
+    import copy
+    moe = make_moe().eval()
+    x = torch.randn(1, 16)
+    with torch.no_grad():
+        moe(x)
+        other = make_moe(seed=1).eval()
+        moe.load_state_dict(other.state_dict())            # copied in place: same storage
+        torch.testing.assert_close(moe(x)[0], reference(moe, x, moe.route(x)))
+        twin = copy.deepcopy(moe)                           # the EMA target network is a deepcopy
+        assert "_views" not in twin.__dict__
+        twin.w2.mul_(2.0)
+        torch.testing.assert_close(twin(x)[0], reference(twin, x, twin.route(x)))
+        assert not torch.allclose(twin(x)[0], moe(x)[0])    # the copy's views are its own
+        moe.double()                                        # new tensors: the views are rebuilt
+        xd = x.double()
+        torch.testing.assert_close(moe(xd)[0], reference(moe, xd, moe.route(xd)))
+
+
 def test_gradients_reach_gate_and_only_the_selected_experts():
     moe = make_moe().train()
     moe.noisy_gating = False

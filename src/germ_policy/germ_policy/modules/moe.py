@@ -83,7 +83,7 @@ class SparseMoE(nn.Module):
 
     def route(self, x: torch.Tensor, with_probs: bool = True) -> Routing:
         """x [T, dim] -> Routing (noisy top-k in training, clean top-k in eval)."""
-        logits = x @ self.w_gate
+        logits = torch.mm(x, self.w_gate)  # x is [T, dim]; mm skips matmul's shape dispatch (~5 us per token)
         if self.noisy_gating and self.training:
             logits = logits + torch.randn_like(logits) * F.softplus(x @ self.w_noise)
         top_logits, experts = logits.topk(self.top_k, dim=-1)
@@ -106,7 +106,8 @@ class SparseMoE(nn.Module):
         shape = x.shape
         if x.dim() == 0 or shape[-1] != self.dim:
             raise ValueError(f"SparseMoE expects {self.dim} features in the last dimension, got shape {tuple(shape)}")
-        x = x.reshape(-1, shape[-1])
+        if x.dim() != 2:
+            x = x.reshape(-1, shape[-1])
         need_aux = self.training and torch.is_grad_enabled()
         r = self.route(x, with_probs=need_aux)
         aux = self.balancing_loss(r) if need_aux else x.new_zeros(())  # small ops before the big matmuls
@@ -122,20 +123,41 @@ class SparseMoE(nn.Module):
     # weights become Python floats that scale the second matmul (addmm's alpha / beta).
     few_tokens = 4
 
+    def _expert_views(self) -> list[tuple[torch.Tensor, ...]]:
+        """(w1, b1, w2, b2) of each expert as views, kept between calls: at one token, the
+        eight indexing ops that would make them cost ~20 us, a tenth of the layer."""
+        params = (self.w1, self.b1, self.w2, self.b2)
+        key = tuple((p.data_ptr(), p.dtype, p.device) for p in params)  # new after .to() / a reassigned .data
+        if self._views_key != key:
+            with torch.no_grad():
+                self._views = list(zip(*(p.unbind(0) for p in params)))
+            self._views_key = key
+        return self._views
+
+    _views_key = None
+
+    def __getstate__(self):  # copies (the EMA target network) rebuild their own views
+        state = super().__getstate__()
+        state.pop("_views", None)
+        state.pop("_views_key", None)
+        return state
+
     def _dispatch_per_token(self, x: torch.Tensor, r: Routing) -> torch.Tensor:
-        w1, b1, w2, b2 = self.w1, self.b1, self.w2, self.b2  # locals: Module.__getattr__ is slow
+        views = self._expert_views()
         rows = []
         for t, (es, ws) in enumerate(zip(r.experts.tolist(), r.weights.tolist())):
-            xt = x[t:t + 1]
+            xt = x if x.shape[0] == 1 else x[t:t + 1]
+            chosen = [views[e] for e in es]
             # The token's k hidden rows side by side: one GELU for all (each GELU call costs
             # ~10 us of fixed overhead on CPU, as much as a small matmul).
-            h = F.gelu(torch.cat([torch.addmm(b1[e], xt, w1[e]) for e in es]))
-            y = torch.addmm(b2[es[0]], h[:1], w2[es[0]], beta=ws[0], alpha=ws[0])
+            h = F.gelu(torch.cat([torch.addmm(b1, xt, w1) for w1, b1, _, _ in chosen]))
+            _, _, w2, b2 = chosen[0]
+            y = torch.addmm(b2, h[:1], w2, beta=ws[0], alpha=ws[0])
             for j in range(1, len(es)):  # y += w_j * (b2 + h_j W2), in place
-                w2e = w2[es[j]]
-                if w2e.dtype != h.dtype:  # autocast does not cast in-place ops
-                    w2e = w2e.to(h.dtype)
-                y.add_(b2[es[j]], alpha=ws[j]).addmm_(h[j:j + 1], w2e, alpha=ws[j])
+                _, _, w2, b2 = chosen[j]
+                if w2.dtype != h.dtype:  # autocast does not cast in-place ops
+                    w2 = w2.to(h.dtype)
+                y.add_(b2, alpha=ws[j]).addmm_(h[j:j + 1], w2, alpha=ws[j])
             rows.append(y)
         return rows[0] if len(rows) == 1 else torch.cat(rows)
 
