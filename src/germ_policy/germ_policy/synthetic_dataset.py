@@ -73,7 +73,7 @@ def render(size: tuple[int, int], objects: list[tuple[str, str, float, float]]) 
 class SyntheticEpisodeDataset(Dataset):
     """``num_episodes`` rendered toy episodes; every step of every episode is one item."""
 
-    def __init__(self, num_episodes: int = 20, seed: int = 0, history: int = 6, gamma: float = 0.98,
+    def __init__(self, num_episodes: int = 20, seed: int = 0, history: int = 6, gamma: float = 0.999,
                  image_size: tuple[int, int] = (128, 128), demo_fraction: float = 0.6, max_steps: int = 30,
                  history_stride: int = 1, history_ticks: tuple[int, ...] = ()):
         if num_episodes < 1 or history < 1 or history_stride < 1:

@@ -97,7 +97,10 @@ class TrainConfig:
     warmup_steps: int = 50
     min_lr_fraction: float = 0.1       # cosine decay to this fraction of lr
     grad_clip: float = 1.0
-    gamma: float = 0.98                # discount (the dataset's MC returns use the same)
+    gamma: float = 0.999               # discount (the dataset's MC returns use the same).  At 5 Hz a 30 s
+                                       # episode is 150 steps: at 0.98 its first steps' Q was ~0.05, hardly
+                                       # above the conservative term's floor; 0.999 lifted a fine-tune of
+                                       # the checkpoint from 47 to 56 % (docs/results.md, 32nd session)
     alpha: float = 30.0                # weight of the conservative regulariser (unseen bins -> 0); it scales
                                        # a mean over 255 bins, and 1.0 was too weak to separate the gaits
                                        # (docs/germ_model.md)

@@ -94,7 +94,7 @@ class DataConfig:
     history_stride: int = 1          # ticks between them; a transition then spans that many
                                      # ticks (an n-step backup: the trainer discounts by gamma^s)
     history_ticks: tuple[int, ...] = ()  # instead: ticks back of each frame, oldest first, last 0
-    gamma: float = 0.98              # discount of the Monte-Carlo return (trainer's gamma)
+    gamma: float = 0.999             # discount of the Monte-Carlo return (the trainer's gamma)
     image_size: int | None = None    # square resize with OpenCV (INTER_AREA); None = as recorded
     cache_episodes: int | None = 64  # decoded episodes kept per process (LRU); None = all
     families: tuple[str, ...] | None = None  # keep only these task families
