@@ -15,6 +15,10 @@ the current frame; its bearings and the robot's heading over the history (the dr
 encoder could pass on); and those with the robot's own displacement over the history (which
 the policy sees only as the floor's flow: it gets no odometry).  If the history's tokens do no better than the current frame's,
 the encoder does not pass the drift on and no action head can step the right way.
+
+Each probe is also scored apart on the steps before the expert has stepped sideways in the
+window and on those after: once it steps, its own motion carries its decision, so a feature
+of that motion (odometry, or its past commands, the last row) partly reads the label back.
 Last line: one JSON object of the figures.
 """
 from __future__ import annotations
@@ -66,10 +70,14 @@ def read_stop_episodes(roots: list[str], history: int) -> list[dict]:
         c, s = np.cos(yaw[keep])[:, None], np.sin(yaw[keep])[:, None]
         dx, dy = (base[windows] - base[keep][:, None]).transpose(2, 0, 1)
         moved = np.concatenate([c * dx + s * dy, c * dy - s * dx], axis=1)   # in the current body frame
+        before = np.clip(windows - 1, 0, None)                 # the commands that led to each frame
+        past_commands = steps.commands[before][:, :, :3].reshape(len(keep), -1)
+        not_stepped = np.abs(steps.commands[before][:, :, 1]).max(axis=1) <= STEPPING
         out.append({"frames": steps.frames[per_step], "instruction": m.instruction, "steps": keep,
                     "windows": windows, "label": labels[keep] - gl.PASS_LEFT,     # 0 left, 1 centre, 2 right
                     "vy": steps.commands[keep, 1], "bearing": bearing[keep, None], "drift": drift,
                     "drift_moved": np.concatenate([drift, moved], axis=1),
+                    "past_commands": past_commands, "not_stepped": not_stepped,
                     "episode": entry.name})
     return out
 
@@ -108,15 +116,18 @@ def accuracy(w, b, x, y) -> float:
     return float(((torch.from_numpy(x).float() @ w + b).argmax(1).numpy() == y).mean())
 
 
-def probe(x_train, y_train, groups, x_test, y_test) -> dict:
-    """Pick the L2 weight on a fifth of the training episodes, refit on all, score the test steps."""
+def probe(x_train, y_train, groups, x_test, y_test, not_stepped) -> dict:
+    """Pick the L2 weight on a fifth of the training episodes, refit on all, score the test steps
+    (all, and apart those before and after the expert's first sidestep in the window)."""
     mean, std = x_train.mean(0), x_train.std(0) + 1e-6
     xs, xt = (x_train - mean) / std, (x_test - mean) / std
     val = groups % 5 == 0
     scores = {l2: accuracy(*fit_probe(xs[~val], y_train[~val], l2), xs[val], y_train[val]) for l2 in L2_GRID}
     best = max(scores, key=scores.get)
     w, b = fit_probe(xs, y_train, best)
-    return {"val": scores[best], "l2": best, "train": accuracy(w, b, xs, y_train), "test": accuracy(w, b, xt, y_test)}
+    return {"val": scores[best], "l2": best, "train": accuracy(w, b, xs, y_train), "test": accuracy(w, b, xt, y_test),
+            "before": accuracy(w, b, xt[not_stepped], y_test[not_stepped]),
+            "after": accuracy(w, b, xt[~not_stepped], y_test[~not_stepped])}
 
 
 def stacked(episodes: list[dict], key: str) -> np.ndarray:
@@ -143,18 +154,23 @@ def main() -> None:
         raise SystemExit("no labelled stop steps in the training or the test bags")
     y_train, y_test = stacked(train, "label"), stacked(test, "label")
     groups = np.repeat(np.arange(len(train)), [len(ep["label"]) for ep in train])
-    rows = {"true bearing, current frame": probe(stacked(train, "bearing"), y_train, groups,
-                                                 stacked(test, "bearing"), y_test),
-            f"true bearings + headings, {H} frames": probe(stacked(train, "drift"), y_train, groups,
-                                                           stacked(test, "drift"), y_test),
-            f"true bearings + headings + own motion, {H} frames": probe(
-                stacked(train, "drift_moved"), y_train, groups, stacked(test, "drift_moved"), y_test)}
+    not_stepped = stacked(test, "not_stepped")
+
+    def fit(x_train, x_test):
+        return probe(x_train, y_train, groups, x_test, y_test, not_stepped)
+
+    privileged = {  # row: (episode field, figure name)
+        "true bearing, current frame": ("bearing", "bearing_current"),
+        f"true bearings + headings, {H} frames": ("drift", "bearing_history"),
+        f"true bearings + headings + own motion, {H} frames": ("drift_moved", "bearing_motion"),
+        f"the expert's own past commands (vx, vy, wz), {H} frames": ("past_commands", "expert_commands")}
+    rows = {name: fit(stacked(train, key), stacked(test, key)) for name, (key, _) in privileged.items()}
     text = TextEncoder()
     for run, model in models.items():
         cur_tr, hist_tr = token_features(model, text, train)
         cur_te, hist_te = token_features(model, text, test)
-        rows[f"{run}: tokens, current frame"] = probe(cur_tr, y_train, groups, cur_te, y_test)
-        rows[f"{run}: tokens, {H} frames"] = probe(hist_tr, y_train, groups, hist_te, y_test)
+        rows[f"{run}: tokens, current frame"] = fit(cur_tr, cur_te)
+        rows[f"{run}: tokens, {H} frames"] = fit(hist_tr, hist_te)
     vy = stacked(test, "vy")
     side = y_test != SIDES.index("centre")
     stepping = side & (np.abs(vy) > STEPPING)
@@ -167,19 +183,25 @@ def main() -> None:
           f"{len(y_test)} test steps ({len(test)} episodes); {time.monotonic() - t0:.0f} s")
     print("test steps: " + ", ".join(f"{n} {f:.3f}" for n, f in zip(SIDES, shares))
           + f"; the expert steps to the ball's side on {expert_side:.3f} of its {int(stepping.sum())} sideways "
-          f"left / right steps and stands (|vy| <= {STEPPING}) on {expert_still:.3f} of the centre ones\n")
-    print(f"{'features':<72}{'L2':>8}{'train':>8}{'val':>8}{'test':>8}")
+          f"left / right steps and stands (|vy| <= {STEPPING}) on {expert_still:.3f} of the centre ones; "
+          f"{int(not_stepped.sum())} test steps come before its first sidestep in the window (majority "
+          f"{np.bincount(y_test[not_stepped], minlength=len(SIDES)).max() / max(int(not_stepped.sum()), 1):.3f})\n")
+    print(f"{'features':<72}{'L2':>8}{'train':>8}{'val':>8}{'test':>8}{'before':>8}{'after':>8}")
     for name, r in rows.items():
-        print(f"{name:<72}{r['l2']:>8g}{r['train']:>8.3f}{r['val']:>8.3f}{r['test']:>8.3f}")
+        print(f"{name:<72}{r['l2']:>8g}{r['train']:>8.3f}{r['val']:>8.3f}{r['test']:>8.3f}"
+              f"{r['before']:>8.3f}{r['after']:>8.3f}")
+    print("before / after: test steps before / after the expert's first sidestep in the window")
     figures = {"train_steps": int(len(y_train)), "test_steps": int(len(y_test)), "majority_frac": round(shares.max(), 3),
                "expert_side_frac": round(expert_side, 3), "expert_still_frac": round(expert_still, 3),
-               "bearing_current_test_frac": round(rows["true bearing, current frame"]["test"], 3),
-               "bearing_history_test_frac": round(rows[f"true bearings + headings, {H} frames"]["test"], 3),
-               "bearing_motion_test_frac": round(rows[f"true bearings + headings + own motion, {H} frames"]["test"], 3)}
+               "not_stepped_test_steps": int(not_stepped.sum())}
+    for name, (_, figure) in privileged.items():
+        for part in ("test", "before", "after"):
+            figures[f"{figure}_{part}_frac"] = round(rows[name][part], 3)
     for run in runs:
         name = Path(run).name
-        figures[f"{name}_tokens_current_test_frac"] = round(rows[f"{run}: tokens, current frame"]["test"], 3)
-        figures[f"{name}_tokens_history_test_frac"] = round(rows[f"{run}: tokens, {H} frames"]["test"], 3)
+        for part in ("test", "before", "after"):
+            figures[f"{name}_tokens_current_{part}_frac"] = round(rows[f"{run}: tokens, current frame"][part], 3)
+            figures[f"{name}_tokens_history_{part}_frac"] = round(rows[f"{run}: tokens, {H} frames"][part], 3)
     print(json.dumps(figures))
 
 
