@@ -83,7 +83,7 @@ class SparseMoE(nn.Module):
 
     def route(self, x: torch.Tensor, with_probs: bool = True) -> Routing:
         """x [T, dim] -> Routing (noisy top-k in training, clean top-k in eval)."""
-        logits = torch.mm(x, self.w_gate)  # x is [T, dim]; mm skips matmul's shape dispatch (~5 us per token)
+        logits = torch.mm(x, self.w_gate)  # x is [T, dim]; mm skips matmul's shape dispatch (~5 us a call)
         if self.noisy_gating and self.training:
             logits = logits + torch.randn_like(logits) * F.softplus(x @ self.w_noise)
         top_logits, experts = logits.topk(self.top_k, dim=-1)
@@ -124,8 +124,8 @@ class SparseMoE(nn.Module):
     few_tokens = 4
 
     def _expert_views(self) -> list[tuple[torch.Tensor, ...]]:
-        """(w1, b1, w2, b2) of each expert as views, kept between calls: at one token, the
-        eight indexing ops that would make them cost ~20 us, a tenth of the layer."""
+        """(w1, b1, w2, b2) of each expert as views, kept between calls: at one token the
+        eight indexing ops that would make them cost ~20 us, several per cent of the layer."""
         params = (self.w1, self.b1, self.w2, self.b2)
         key = tuple((p.data_ptr(), p.dtype, p.device) for p in params)  # new after .to() / a reassigned .data
         if self._views_key != key:
