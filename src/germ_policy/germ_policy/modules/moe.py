@@ -122,6 +122,7 @@ class SparseMoE(nn.Module):
     # A few tokens without autograd (greedy decoding): no sort / gather bookkeeping; the gate
     # weights become Python floats that scale the second matmul (addmm's alpha / beta).
     few_tokens = 4
+    _views_key = None  # what _expert_views last built its views from
 
     def _expert_views(self) -> list[tuple[torch.Tensor, ...]]:
         """(w1, b1, w2, b2) of each expert as views, kept between calls: at one token the
@@ -133,8 +134,6 @@ class SparseMoE(nn.Module):
                 self._views = list(zip(*(p.unbind(0) for p in params)))
             self._views_key = key
         return self._views
-
-    _views_key = None
 
     def __getstate__(self):  # copies (the EMA target network) rebuild their own views
         state = super().__getstate__()
