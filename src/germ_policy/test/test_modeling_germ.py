@@ -42,6 +42,23 @@ def test_greedy_decode_with_kv_cache_matches_full_forward(model):
     assert set(bins[:, term].tolist()) <= {0, 255}     # terminate is a flag: only its two end bins
 
 
+def test_decoding_runs_without_onednn_and_restores_the_setting(model, monkeypatch):
+    images, text, _ = random_batch(model.config, batch=1, frames=6)
+    tokens = model.frame_tokens(images, text)
+    seen = []
+    decoder_forward = model.decoder.forward
+    monkeypatch.setattr(model.decoder, "forward",
+                        lambda *a, **k: (seen.append(torch.backends.mkldnn.enabled), decoder_forward(*a, **k))[1])
+    assert torch.backends.mkldnn.enabled
+    model.greedy_decode(tokens)
+    model.beam_decode(tokens, 2)
+    assert len(seen) == 2 * 12 and not any(seen)         # every decoder call, greedy and beam
+    assert torch.backends.mkldnn.enabled                 # restored for the encoder's convolutions
+    with pytest.raises(ValueError, match="beam width"):
+        model.beam_decode(tokens, 0)
+    assert torch.backends.mkldnn.enabled                 # also after an error
+
+
 def test_frozen_feature_cache_gives_the_same_tokens():
     torch.manual_seed(0)
     cfg = small_config("rt1")

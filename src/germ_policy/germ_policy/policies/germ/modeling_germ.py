@@ -21,11 +21,13 @@ decode greedily by argmax.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
 import shutil
 from collections import OrderedDict
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +139,33 @@ def ordinal_features(bins: torch.Tensor, num_bins: int) -> torch.Tensor:
     return torch.cat([v, torch.sin(torch.pi * k * v), torch.cos(torch.pi * k * v)], dim=-1)
 
 
+@contextmanager
+def onednn_disabled():
+    """Run the block with oneDNN (mkldnn) off, then restore the previous setting.
+
+    Why: decoding pushes one token at a time, and for a small contiguous fp32 tensor aten's GELU
+    goes through a oneDNN eltwise primitive: 8.7 us for 256 values on one CPU thread against
+    1.6 us for aten's own kernel (the same exact-erf GELU, equal to float rounding), ~2 ms of a
+    tiny decision's ~33.  The decoder has no convolution that oneDNN would speed up (the encoder
+    does: it is ~10x slower without).  The setting is process-wide: a convolution run by another
+    thread meanwhile would take aten's kernels too (slower, not wrong)."""
+    previous = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = previous
+
+
+def _decoding(fn):
+    """Decorator: no gradients, oneDNN off (``onednn_disabled``)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with torch.no_grad(), onednn_disabled():
+            return fn(*args, **kwargs)
+    return wrapper
+
+
 class GermModel(nn.Module):
     def __init__(self, config: GermConfig):
         super().__init__()
@@ -228,7 +257,10 @@ class GermModel(nn.Module):
 
     def _action_inputs(self, actions: torch.Tensor, dims: range) -> torch.Tensor:
         """Embeddings of the bins of ``dims`` (each < D-1) for actions [B, len(dims)]."""
-        offs = torch.tensor([i * self.config.num_bins for i in dims], device=actions.device)
+        # Each dim's bins have their own rows; one decoded dim needs only an int offset
+        # (torch.tensor from a list costs ~10x an add on one CPU thread, once per decoded dim).
+        offs = dims[0] * self.config.num_bins if len(dims) == 1 else \
+            torch.arange(dims[0], dims[-1] + 1, device=actions.device) * self.config.num_bins
         x = self.action_embed(actions + offs) + self.pos_embed[self.num_prefix + 1 + dims[0]:
                                                                self.num_prefix + 1 + dims[-1] + 1]
         if self.action_code is not None:
@@ -252,7 +284,7 @@ class GermModel(nn.Module):
         h, _, _ = self.decoder(self._prefix(tokens))
         return self.head(h[:, -1])
 
-    @torch.no_grad()
+    @_decoding
     def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K]).
         ``smooth_bins`` > 0: each dim takes the best window of 2 * smooth_bins + 1 neighbouring bins
@@ -268,7 +300,7 @@ class GermModel(nn.Module):
             bins.append(self._argmax(logits[-1], i, smooth_bins))
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
 
-    @torch.no_grad()
+    @_decoding
     def beam_decode(self, tokens: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Beam search over the 12 dims -> (bins [B, D], score [B]).
 
