@@ -257,8 +257,8 @@ class GermModel(nn.Module):
 
     def _action_inputs(self, actions: torch.Tensor, dims: range) -> torch.Tensor:
         """Embeddings of the bins of ``dims`` (each < D-1) for actions [B, len(dims)]."""
-        # Each dim's bins have their own rows; one decoded dim needs only an int offset
-        # (torch.tensor from a list costs ~10x an add on one CPU thread, once per decoded dim).
+        # Each dim's bins have their own rows; one decoded dim needs only an int offset (no
+        # tensor built from a Python list at every decoded dim).
         offs = dims[0] * self.config.num_bins if len(dims) == 1 else \
             torch.arange(dims[0], dims[-1] + 1, device=actions.device) * self.config.num_bins
         x = self.action_embed(actions + offs) + self.pos_embed[self.num_prefix + 1 + dims[0]:
