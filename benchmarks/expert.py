@@ -6,7 +6,6 @@
     python benchmarks/expert.py --backend kinematic    # the planner alone, without legs (seconds)
     python benchmarks/expert.py --watch-target 80      # crab-walk facing the target (ExpertConfig.watch_target)
     python benchmarks/expert.py --avoid-margin 0.2     # more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
-    python benchmarks/expert.py --avoid-slow 1.0       # walk slowly near go_avoid's obstacle (ExpertConfig.avoid_slow_within)
 
 Episode i of a family uses seed --seed + i, gait word gaits[i % G] and speed
 word speeds[(i + i // L) % S] (G gaits, S speeds, L = lcm(G, S)), so that every gait and
@@ -76,17 +75,13 @@ def main() -> None:
                     help="ExpertConfig.stop_track_gain: stop tracks the ball's sideways offset (0 = intercept)")
     ap.add_argument("--avoid-margin", type=float, default=0.0, metavar="M",
                     help="ExpertConfig.avoid_margin: metres more room round go_avoid's obstacle (0 = default)")
-    ap.add_argument("--avoid-slow", type=float, default=0.0, metavar="M",
-                    help="ExpertConfig.avoid_slow_within: walk slowly within M metres of go_avoid's obstacle (0 = off)")
     a = ap.parse_args()
     if not 0.0 <= a.watch_target <= 90.0:  # as germ collect: more would walk backwards
         ap.error(f"--watch-target must be in [0, 90] degrees, got {a.watch_target}")
     if not (0.0 <= a.avoid_margin <= 1.0):
         ap.error(f"--avoid-margin must be in [0, 1] m, got {a.avoid_margin}")
-    if not (0.0 <= a.avoid_slow <= 3.0):
-        ap.error(f"--avoid-slow must be in [0, 3] m, got {a.avoid_slow}")
     expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain,
-                              avoid_margin=a.avoid_margin, avoid_slow_within=a.avoid_slow)
+                              avoid_margin=a.avoid_margin)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),
@@ -192,7 +187,6 @@ def main() -> None:
         "backend": a.backend,
         "watch_target_deg": a.watch_target,
         "avoid_margin_m": a.avoid_margin,
-        "avoid_slow_m": a.avoid_slow,
         "go_avoid_clearance_median_m": round(float(np.median(clear)), 3) if clear else None,
         "wall_s": round(wall, 1),
     })

@@ -92,8 +92,6 @@ class CollectConfig:
                                        # turns at most this far from it (ExpertConfig.watch_target)
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
     avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
-    avoid_slow_within: float = 0.0     # m: the expert walks slowly this near go_avoid's obstacle
-                                       # (ExpertConfig.avoid_slow_within)
     obstacle_height: float = 0.35      # m, go_avoid's obstacle (SceneConfig.obstacle_height; the camera is at ~0.30)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
@@ -129,8 +127,6 @@ class CollectConfig:
             raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
         if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
             raise ValueError(f"avoid_margin must be in [0, 1] m, got {self.avoid_margin}")
-        if not 0.0 <= self.avoid_slow_within <= 3.0:   # also refuses NaN
-            raise ValueError(f"avoid_slow_within must be in [0, 3] m, got {self.avoid_slow_within}")
         if not 0.05 <= self.obstacle_height <= 1.0:   # also refuses NaN
             raise ValueError(f"obstacle_height must be in [0.05, 1] m, got {self.obstacle_height}")
         if self.policy and not Path(self.policy).exists():
@@ -182,7 +178,7 @@ def make_expert(scene, cfg: CollectConfig, **overrides):
     from quard_sim.tasks.expert import Expert, ExpertConfig
     return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
                                       stop_track_gain=cfg.stop_track_gain, avoid_margin=cfg.avoid_margin,
-                                      avoid_slow_within=cfg.avoid_slow_within, **overrides))
+                                      **overrides))
 
 
 class ExpertDriver:
@@ -526,9 +522,6 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--avoid-margin", type=float, default=d.avoid_margin, metavar="M",
                     help="go_avoid: the expert's path keeps this many metres more from the obstacle "
                          "(ExpertConfig.avoid_margin; 0 = the planner's default)")
-    ap.add_argument("--avoid-slow", type=float, default=d.avoid_slow_within, metavar="M",
-                    help="go_avoid: within M metres of the obstacle the expert walks and turns at the 'slowly' "
-                         "word's limits whatever the speed word (ExpertConfig.avoid_slow_within; 0 = off)")
     ap.add_argument("--obstacle-height", type=float, default=d.obstacle_height, metavar="M",
                     help="go_avoid: the obstacle's height (SceneConfig.obstacle_height; at the default it is taller "
                          "than the head camera and hides the target from the start)")
@@ -552,7 +545,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
-                   avoid_margin=a.avoid_margin, avoid_slow_within=a.avoid_slow, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   avoid_margin=a.avoid_margin, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

@@ -260,8 +260,6 @@ EXPERT_OPTIONS = [
      "stop_track_gain"),
     ("--avoid-margin", "0.3", "avoid_margin", "avoid_margin", 0.3, "go_avoid", (float("nan"), -0.1, 2.0),
      "avoid_margin"),
-    ("--avoid-slow", "0.8", "avoid_slow_within", "avoid_slow_within", 0.8, "go_avoid", (float("nan"), -0.1, 4.0),
-     "avoid_slow_within"),
 ]
 
 

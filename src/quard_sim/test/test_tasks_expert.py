@@ -99,28 +99,6 @@ def test_avoid_margin_widens_the_berth_round_the_obstacle_only_in_go_avoid():
     assert out.status == Status.SUCCESS
 
 
-def test_avoid_slow_within_slows_a_quick_expert_only_near_go_avoids_obstacle():
-    """avoid_slow_within: near the obstacle a quick go_avoid expert walks (and turns as it walks)
-    within the "slowly" limits, away from it at its own speed; it still succeeds; go_to is untouched."""
-    near_m, slow = 0.8, ExpertConfig(avoid_slow_within=0.8)
-    for seed in (1, 2, 3):     # scenes where the expert's line passes within 0.8 m
-        s = scene_with("go_avoid", seed, speed="quickly")
-        obs = s.by_role("obstacle")[0]
-        out, cmds, states = rollout(s, cfg=slow)
-        assert out.status == Status.SUCCESS, (seed, out.detail)
-        near = np.array([math.dist(st.base_xy, obs.xy) - obs.half < near_m for st in states])
-        v = np.hypot(cmds[:, I["vx"]], cmds[:, I["vy"]])
-        assert near.any() and (~near).any()
-        assert v[near].max() <= V.SPEED_WORDS["slowly"] + 1e-9
-        walking = near & (v > 0.05)    # turning on the spot (search, the final face) keeps its rate
-        assert walking.any() and np.abs(cmds[walking, I["wz"]]).max() <= V.TURN_RATES["slowly"] + 1e-9
-        assert v[~near].max() > V.SPEED_WORDS["normally"]
-        _, plain, _ = rollout(s)
-        assert np.hypot(plain[:, I["vx"]], plain[:, I["vy"]]).max() > V.SPEED_WORDS["normally"]
-    go_to = scene_with("go_to", 1, speed="quickly")
-    assert np.array_equal(rollout(go_to, cfg=slow)[1], rollout(go_to)[1])
-
-
 def test_same_seed_same_expert_trajectory():
     for family in ("stop", "go_through"):
         _, a, sa = rollout(make_scene(family, 11))

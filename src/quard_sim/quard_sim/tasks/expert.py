@@ -111,13 +111,6 @@ class ExpertConfig:
     # more it touched it in 2 and spun in place instead (docs/results.md, twenty-sixth session).
     # 0: the default.
     avoid_margin: float = 0.0
-    # > 0: within this many metres of go_avoid's obstacle surface the expert walks, and turns as
-    # it walks, at most at the "slowly" word's speed and turn rate, whatever the speed word
-    # (turning on the spot keeps the word's rate: it cannot touch anything).
-    # The policy passed the obstacle on 65 % of slow episodes and 10 % of quick ones (13 of its
-    # 15 touches at normal / quick speed; docs/results.md, thirty-third session): at 5 Hz a quick
-    # robot moves 0.2 m between decisions.  0: the speed word everywhere.
-    avoid_slow_within: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -226,8 +219,7 @@ class Expert:
         err = bearing(s, p)
         remaining = float(np.linalg.norm(pts[-1] - best)) + sum(
             float(np.linalg.norm(pts[j + 1] - pts[j])) for j in range(best_seg + 1, len(pts) - 1))
-        v_max, w_max = self._speed_limits(s)
-        speed = min(v_max, max(self.cfg.min_speed, self.cfg.k_slow * remaining))
+        speed = min(self.v_max, max(self.cfg.min_speed, self.cfg.k_slow * remaining))
         if self.cfg.watch_target > 0:
             watch = bearing(s, self.scene.target.xy)
             if abs(wrap(err - watch)) <= self.cfg.watch_target:
@@ -237,17 +229,9 @@ class Expert:
         else:
             speed *= math.cos(err)
         lat_acc = self.cfg.gait_lat_acc.get(self.spec.gait_name, self.cfg.max_lat_acc)
-        w_cap = min(w_max, lat_acc / max(speed, 1e-6))
+        w_cap = min(self.w_max, lat_acc / max(speed, 1e-6))
         wz = float(np.clip(self.cfg.k_yaw * err, -w_cap, w_cap))
         return speed * math.cos(s.yaw), speed * math.sin(s.yaw), wz
-
-    def _speed_limits(self, s: TaskState) -> tuple[float, float]:
-        """Cruise speed and turn rate here: the speed word's, or the slow word's near go_avoid's obstacle."""
-        near = self.cfg.avoid_slow_within
-        if near > 0 and self.scene.family == "go_avoid" and any(
-                surface_dist(s, o) < near for o in self.scene.by_role("obstacle")):
-            return min(self.v_max, V.SPEED_WORDS["slowly"]), min(self.w_max, V.TURN_RATES["slowly"])
-        return self.v_max, self.w_max
 
     def _crab(self, s: TaskState, direction: np.ndarray, speed: float, watch: float) -> tuple[float, float, float]:
         """Walk along world ``direction`` while turning to face the target (bearing ``watch``)."""
@@ -260,7 +244,7 @@ class Expert:
         if side > cs.HIGH[I["vy"]]:
             speed *= cs.HIGH[I["vy"]] / side
         lat_acc = self.cfg.gait_lat_acc.get(self.spec.gait_name, self.cfg.max_lat_acc)
-        w_cap = min(self._speed_limits(s)[1], lat_acc / max(speed, 1e-6))
+        w_cap = min(self.w_max, lat_acc / max(speed, 1e-6))
         wz = float(np.clip(self.cfg.k_yaw * watch, -w_cap, w_cap))
         d = direction / max(float(np.linalg.norm(direction)), 1e-9)
         return speed * d[0], speed * d[1], wz
