@@ -301,6 +301,16 @@ class GermModel(nn.Module):
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
 
     @_decoding
+    def decode_prefix(self, tokens: torch.Tensor) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """One observation's prefix through the decoder, for ``NumpyGreedyDecoder``: tokens
+        [1, F, S, d] -> (the decoder's output at the start token [d], per layer keys / values
+        [heads, L, head_dim])."""
+        if tokens.shape[0] != 1:
+            raise ValueError(f"decode_prefix takes one observation, got a batch of {tokens.shape[0]}")
+        h, _, cache = self.decoder(self._prefix(tokens))
+        return h[0, -1].numpy(), [(k[0].numpy(), v[0].numpy()) for k, v in cache]
+
+    @_decoding
     def beam_decode(self, tokens: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Beam search over the 12 dims -> (bins [B, D], score [B]).
 
@@ -439,8 +449,9 @@ class GermPolicy:
     """
 
     def __init__(self, model: GermModel, text_encoder=None, device: str = "cpu", token_cache_size: int = 64,
-                 smooth_bins: int = 0, beam_width: int = 1):
+                 smooth_bins: int = 0, beam_width: int = 1, numpy_decode: bool = True):
         from ...modules.text_encoder import TextEncoder
+        from .numpy_decode import NumpyGreedyDecoder
         if smooth_bins < 0:
             raise ValueError(f"smooth_bins must be >= 0, got {smooth_bins}")
         if beam_width < 1 or (beam_width > 1 and smooth_bins):
@@ -455,15 +466,21 @@ class GermPolicy:
         # frozen-feature cache would only grow without bound in a long-running node.
         self.model.frozen_cache = None
         self.device = device
+        # Greedy decoding on CPU runs its one-token steps in NumPy (numpy_decode.py: the same
+        # bins, ~2.5x less decode time); the torch path stays for GPUs, smoothing, beams and
+        # the models NumPy does not cover.
+        use_numpy = numpy_decode and torch.device(device).type == "cpu" and beam_width == 1 and not smooth_bins \
+            and NumpyGreedyDecoder.unsupported(self.model) is None
+        self.numpy_decoder = NumpyGreedyDecoder(self.model) if use_numpy else None
         self.text_encoder = text_encoder or TextEncoder()
         self._tokens: OrderedDict[tuple[bytes, str], torch.Tensor] = OrderedDict()
         self._cache_size = token_cache_size
 
     @classmethod
     def load(cls, checkpoint: str | Path, device: str = "cpu", text_encoder=None, smooth_bins: int = 0,
-             beam_width: int = 1) -> "GermPolicy":
+             beam_width: int = 1, numpy_decode: bool = True) -> "GermPolicy":
         return cls(load_pretrained(resolve_checkpoint(checkpoint)), text_encoder, device, smooth_bins=smooth_bins,
-                   beam_width=beam_width)
+                   beam_width=beam_width, numpy_decode=numpy_decode)
 
     @property
     def history(self) -> int:
@@ -513,7 +530,9 @@ class GermPolicy:
             self._tokens.move_to_end(key)
             toks.append(self._tokens[key])
         tokens = torch.stack(toks)[None]
-        if self.beam_width > 1:
+        if self.numpy_decoder is not None:
+            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
+        elif self.beam_width > 1:
             bins, _ = self.model.beam_decode(tokens, self.beam_width)
         else:
             bins, _ = self.model.greedy_decode(tokens, self.smooth_bins)

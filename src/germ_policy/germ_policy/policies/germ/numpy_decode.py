@@ -1,0 +1,141 @@
+"""Greedy decoding of one action in NumPy: the policy's per-decision hot path on CPU.
+
+Why a second implementation of the decoder's forward: a decision decodes the 12 action
+dims one token at a time, and a one-token layer is ~25 tiny operations on vectors of 128
+values.  Each costs little arithmetic, so what a layer costs is the per-operation overhead:
+~4-10 us for a torch op on CPU (dispatch, autograd bookkeeping, nn.Module calls) against
+~1-2 us for a NumPy one.  Measured on the tiny preset, one CPU thread: the 12-dim decode
+~2.5x faster (``python benchmarks/latency.py`` prints both).  It is the same float32
+arithmetic in the same model (``GermModel.greedy_decode`` stays the reference; tests check
+that both pick the same bins and that the logits agree to 1e-4).
+
+Scope: batch 1, greedy, the model's weights as they are when the decoder is built (the
+policy's model is frozen for inference).  Models with the place token or the ordinal action
+code use the torch path (``NumpyGreedyDecoder.unsupported``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import erf  # exact GELU, as torch's F.gelu (not the tanh approximation)
+
+_INV_SQRT2 = np.float32(1.0 / math.sqrt(2.0))
+
+
+def _f32(t) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().float().numpy())
+
+
+def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    """LayerNorm of one vector (``x.mean()`` would cost ~13 us, a sum and a dot ~4)."""
+    xc = x - x.sum() / x.shape[0]
+    return xc * (w / math.sqrt(float(np.dot(xc, xc)) / x.shape[0] + eps)) + b
+
+
+def _gelu(x: np.ndarray) -> np.ndarray:
+    return x * (0.5 + 0.5 * erf(x * _INV_SQRT2))
+
+
+class _Layer:
+    """One decoder block's weights, laid out for ``x @ W`` and with its KV cache."""
+
+    def __init__(self, blk, max_len: int):
+        from ...modules.moe import SparseMoE
+        self.eps1, self.eps2 = blk.ln1.eps, blk.ln2.eps
+        self.ln1 = (_f32(blk.ln1.weight), _f32(blk.ln1.bias))
+        self.ln2 = (_f32(blk.ln2.weight), _f32(blk.ln2.bias))
+        self.qkv_w, self.qkv_b = _f32(blk.attn.qkv.weight.T), _f32(blk.attn.qkv.bias)
+        self.out_w, self.out_b = _f32(blk.attn.out.weight.T), _f32(blk.attn.out.bias)
+        self.heads = blk.attn.num_heads
+        dim = self.qkv_w.shape[0]
+        self.head_dim = dim // self.heads
+        self.scale = np.float32(1.0 / math.sqrt(self.head_dim))  # scaled_dot_product_attention's default
+        ffn = blk.ffn
+        self.moe = isinstance(ffn, SparseMoE)
+        if self.moe:
+            self.top_k = ffn.top_k
+            self.w_gate = _f32(ffn.w_gate)
+            self.w1, self.b1, self.w2, self.b2 = (_f32(p) for p in (ffn.w1, ffn.b1, ffn.w2, ffn.b2))
+        else:
+            self.w1, self.b1 = _f32(ffn.fc1.weight.T), _f32(ffn.fc1.bias)
+            self.w2, self.b2 = _f32(ffn.fc2.weight.T), _f32(ffn.fc2.bias)
+        # Keys / values [heads, max_len, head_dim], preallocated: a new token writes one row
+        # instead of concatenating the whole cache.
+        self.k = np.zeros((self.heads, max_len, self.head_dim), np.float32)
+        self.v = np.zeros_like(self.k)
+
+    # -- one new token at position n (the hot path) --
+    def step(self, x: np.ndarray, n: int) -> np.ndarray:
+        H, hd = self.heads, self.head_dim
+        a = _layer_norm(x, *self.ln1, self.eps1)
+        qkv = (a @ self.qkv_w + self.qkv_b).reshape(3, H, hd)
+        self.k[:, n], self.v[:, n] = qkv[1], qkv[2]
+        keys, values = self.k[:, : n + 1], self.v[:, : n + 1]
+        s = (keys @ qkv[0][:, :, None])[:, :, 0] * self.scale                  # [H, n + 1]
+        s = np.exp(s - s.max(axis=1, keepdims=True))
+        s /= s.sum(axis=1, keepdims=True)
+        y = (s[:, None, :] @ values).reshape(-1)
+        x = x + (y @ self.out_w + self.out_b)
+        a = _layer_norm(x, *self.ln2, self.eps2)
+        if not self.moe:
+            return x + (_gelu(a @ self.w1 + self.b1) @ self.w2 + self.b2)
+        logits = (a @ self.w_gate).tolist()  # 8 floats: Python picks the top k faster than NumPy
+        experts = sorted(range(len(logits)), key=lambda i: -logits[i])[: self.top_k]
+        exps = [math.exp(logits[e] - logits[experts[0]]) for e in experts]
+        total = sum(exps)
+        for e, g in zip(experts, exps):
+            x = x + (g / total) * (_gelu(a @ self.w1[e] + self.b1[e]) @ self.w2[e] + self.b2[e])
+        return x
+
+
+class NumpyGreedyDecoder:
+    """``GermModel.greedy_decode`` for one observation, in NumPy (see the module docstring)."""
+
+    @staticmethod
+    def unsupported(model) -> str | None:
+        """Why this model cannot be decoded here, or None when it can."""
+        c = model.config
+        if c.place_token:
+            return "the place token"
+        if c.ordinal_action_code:
+            return "the ordinal action code"
+        return None
+
+    def __init__(self, model):
+        reason = self.unsupported(model)
+        if reason:
+            raise ValueError(f"NumPy decoding does not support {reason}; use GermModel.greedy_decode")
+        c = model.config
+        self.dims, self.num_bins, self.num_prefix = c.action_dims, c.num_bins, model.num_prefix
+        self.layers = [_Layer(blk, model.num_prefix + c.action_dims) for blk in model.decoder.blocks]
+        self.ln_f, self.eps_f = (_f32(model.decoder.ln_f.weight), _f32(model.decoder.ln_f.bias)), model.decoder.ln_f.eps
+        self.head_w, self.head_b = _f32(model.head.weight.T), _f32(model.head.bias)
+        self.pos = _f32(model.pos_embed)
+        self.action_embed = _f32(model.action_embed.weight)
+        # Invalid bins can never win the argmax: -inf added to their logits.
+        self.invalid = np.where(model.valid_bins.cpu().numpy(), 0.0, -np.inf).astype(np.float32)
+
+    def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
+        and the prefix's per-layer keys / values [heads, L, head_dim] (``GermModel.decode_prefix``)
+        -> (bins [D] int64 in decode order, logits [D, K])."""
+        if len(cache) != len(self.layers):
+            raise ValueError(f"expected keys / values of {len(self.layers)} layers, got {len(cache)}")
+        n = cache[0][0].shape[1]  # the prefix length: images' tokens + the start token
+        if n != self.num_prefix + 1:
+            raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
+        for layer, (k, v) in zip(self.layers, cache):
+            layer.k[:, :n], layer.v[:, :n] = k, v
+        bins = np.zeros(self.dims, np.int64)
+        logits = np.zeros((self.dims, self.num_bins), np.float32)
+        for i in range(self.dims):
+            logits[i] = out @ self.head_w + self.head_b
+            bins[i] = int(np.argmax(logits[i] + self.invalid[i]))
+            if i == self.dims - 1:
+                break
+            x = self.action_embed[i * self.num_bins + bins[i]] + self.pos[n + i]  # dim i's bin, at position n + i
+            for layer in self.layers:
+                x = layer.step(x, n + i)
+            out = _layer_norm(x, *self.ln_f, self.eps_f)
+        return bins, logits

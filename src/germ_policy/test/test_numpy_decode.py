@@ -1,0 +1,87 @@
+"""The NumPy decode path against GermModel.greedy_decode, the reference it replaces on CPU."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from _germ_testing import random_batch, small_config
+from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, load_pretrained
+from germ_policy.policies.germ.numpy_decode import NumpyGreedyDecoder
+
+CHECKPOINT = Path(__file__).resolve().parents[3] / "checkpoints" / "germ_tiny"
+
+
+def _trained_looking(model: GermModel) -> GermModel:
+    """Gates start at zero (every expert ties); spread them as training does, so that the
+    top-2 choice is decided by the token, and give the head distinct biases."""
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for blk in model.decoder.blocks:
+            if hasattr(blk.ffn, "w_gate"):
+                blk.ffn.w_gate.copy_(torch.randn(blk.ffn.w_gate.shape, generator=g))
+        model.head.bias.copy_(torch.randn(model.head.bias.shape, generator=g))
+    return model
+
+
+def _assert_same_decisions(model: GermModel, observations: int, d_model: int, tokens_per_image: int):
+    """One decoder for all observations: its preallocated KV cache must not carry one
+    decision's keys into the next."""
+    decoder = NumpyGreedyDecoder(model)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(observations):
+        tokens = torch.randn(1, model.config.history, tokens_per_image, d_model, generator=g)
+        ref_bins, ref_logits = model.greedy_decode(tokens)
+        bins, logits = decoder.decode(*model.decode_prefix(tokens))
+        np.testing.assert_array_equal(bins, ref_bins[0].numpy())
+        np.testing.assert_allclose(logits, ref_logits[0].numpy(), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("model_name", ["germ", "rt1"])   # sparse MoE and dense FFN layers
+def test_numpy_decoding_picks_the_bins_of_the_torch_decoder(model_name):
+    torch.manual_seed(0)
+    model = _trained_looking(GermModel(small_config(model_name)).eval())
+    _assert_same_decisions(model, 10, model.config.d_model, model.config.tokens_per_image)
+
+
+def test_the_committed_checkpoint_decodes_the_same_both_ways():
+    model = load_pretrained(CHECKPOINT).eval()
+    _assert_same_decisions(model, 10, model.config.d_model, model.config.tokens_per_image)
+
+
+def test_the_policy_decodes_in_numpy_on_cpu_with_the_same_commands():
+    torch.manual_seed(0)
+    model = _trained_looking(GermModel(small_config("germ")).eval())
+    fast, reference = GermPolicy(model), GermPolicy(model, numpy_decode=False)
+    assert fast.numpy_decoder is not None and reference.numpy_decoder is None
+    images, _, _ = random_batch(model.config, batch=3, frames=6)
+    for frames in images.numpy():
+        for instruction in ("Go to the red cube.", "Stop the ball quickly with a bounding gait."):
+            bins, vec = fast.act(frames, instruction)
+            ref_bins, ref_vec = reference.act(frames, instruction)
+            np.testing.assert_array_equal(bins, ref_bins)
+            np.testing.assert_array_equal(vec, ref_vec)
+    # smoothing and beams are torch-only options: they keep the torch path
+    assert GermPolicy(model, smooth_bins=2).numpy_decoder is None
+    assert GermPolicy(model, beam_width=4).numpy_decoder is None
+
+
+def test_models_numpy_does_not_cover_keep_the_torch_path():
+    model = GermModel(small_config("germ", place_token=True)).eval()
+    assert "place token" in NumpyGreedyDecoder.unsupported(model)
+    with pytest.raises(ValueError, match="place token"):
+        NumpyGreedyDecoder(model)
+    assert GermPolicy(model).numpy_decoder is None
+
+
+def test_a_prefix_of_the_wrong_shape_is_refused():
+    model = GermModel(small_config("germ")).eval()
+    decoder = NumpyGreedyDecoder(model)
+    tokens = torch.randn(1, model.config.history, model.config.tokens_per_image, model.config.d_model)
+    h, cache = model.decode_prefix(tokens)
+    with pytest.raises(ValueError, match="layers"):
+        decoder.decode(h, cache[:1])
+    with pytest.raises(ValueError, match="prefix of"):
+        decoder.decode(h, [(k[:, :-1], v[:, :-1]) for k, v in cache])
+    with pytest.raises(ValueError, match="one observation"):
+        model.decode_prefix(tokens.repeat(2, 1, 1, 1))
