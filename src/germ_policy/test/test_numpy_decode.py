@@ -85,3 +85,20 @@ def test_a_prefix_of_the_wrong_shape_is_refused():
         decoder.decode(h, [(k[:, :-1], v[:, :-1]) for k, v in cache])
     with pytest.raises(ValueError, match="one observation"):
         model.decode_prefix(tokens.repeat(2, 1, 1, 1))
+
+
+def test_the_steps_keep_numpy_blas_on_one_thread_and_restore_it(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    model = GermModel(small_config("germ")).eval()
+    decoder = NumpyGreedyDecoder(model)
+    layer = decoder.layers[0]
+    seen, step = [], layer.step
+    monkeypatch.setattr(layer, "step", lambda *a: (seen.append(blas_threads()), step(*a))[1])
+    before = blas_threads()
+    tokens = torch.randn(1, model.config.history, model.config.tokens_per_image, model.config.d_model)
+    decoder.decode(*model.decode_prefix(tokens))
+    assert len(seen) == model.config.action_dims - 1 and all(set(s) == {1} for s in seen)
+    assert blas_threads() == before

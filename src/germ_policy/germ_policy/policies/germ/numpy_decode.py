@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 from scipy.special import erf  # exact GELU, as torch's F.gelu (not the tanh approximation)
+from threadpoolctl import ThreadpoolController
 
 _INV_SQRT2 = np.float32(1.0 / math.sqrt(2.0))
 
@@ -115,6 +116,10 @@ class NumpyGreedyDecoder:
         self.action_embed = _f32(model.action_embed.weight)
         # Invalid bins can never win the argmax: -inf added to their logits.
         self.invalid = np.where(model.valid_bins.cpu().numpy(), 0.0, -np.inf).astype(np.float32)
+        # NumPy's BLAS would spread the paper preset's matrix-vector products over every core
+        # for no gain (90 ms per decision's steps on 2 threads, 88 ms on 1, measured): the steps
+        # run on one thread, as the policy's torch ops do.  Entering the limit costs ~40 us.
+        self._blas = ThreadpoolController()
 
     def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
         """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
@@ -125,6 +130,10 @@ class NumpyGreedyDecoder:
         n = cache[0][0].shape[1]  # the prefix length: images' tokens + the start token
         if n != self.num_prefix + 1:
             raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
+        with self._blas.limit(limits=1, user_api="blas"):
+            return self._decode(out, cache, n)
+
+    def _decode(self, out, cache, n):
         for layer, (k, v) in zip(self.layers, cache):
             layer.k[:, :n], layer.v[:, :n] = k, v
         bins = np.zeros(self.dims, np.int64)
