@@ -7,8 +7,10 @@
    decoding) and 256 tokens (training-sized), for the paper's width (512,
    h=896) and the tiny preset's (128, h=128).  Goals: <= 1.3x at 1 token,
    <= 1.1x at 256 tokens.  Least thread CPU time of many interleaved calls (the
-   cores are shared, see best_times).  Also, without a goal, one training step of
-   the layer alone (train mode, forward + backward) at 256 tokens.
+   cores are shared, see best_times).  At 1 token also the same two layers as the
+   policy runs them when it decodes on CPU (NumPy, policies/germ/numpy_decode.py).
+   Also, without a goal, one training step of the layer alone (train mode,
+   forward + backward) at 256 tokens.
 2. Tiny preset training throughput (samples/s, batch 16, --train-threads, default 2) of `germ`
    (MoE + Q-learning: online + EMA target network) and `rt1` (dense +
    imitation) on synthetic 128 px episodes, frozen-feature cache warm.
@@ -22,7 +24,11 @@ import time
 
 import torch
 
+from threadpoolctl import threadpool_limits
+
 from germ_policy.modules.moe import DenseFFN, GroupedAddmm, SparseMoE
+from germ_policy.modules.transformer import DecoderBlock
+from germ_policy.policies.germ.numpy_decode import NumpyDecoderLayer
 
 
 def best_times(fns, calls: int, rounds: int) -> list[float]:
@@ -47,6 +53,7 @@ def best_times(fns, calls: int, rounds: int) -> list[float]:
 
 def bench_layers(rounds: int) -> dict:
     torch.set_num_threads(1)
+    threadpool_limits(1, user_api="blas")  # NumPy's BLAS too: thread CPU time counts only this thread
     out = {}
     print(f"{'layer':<22} {'tokens':>6} {'mode':<18} {'moe_ms':>9} {'dense_ms':>9} {'ratio':>7}  goal")
 
@@ -67,6 +74,11 @@ def bench_layers(rounds: int) -> dict:
             x = torch.randn(1, d)
             tm, td = best_times([lambda: moe(x), lambda: dense(x)], 20, rounds)
             row(name, 1, "eval no_grad fwd", f"{width}_1tok", tm, td, 1.3)
+            # The same layers as the policy runs them when it decodes (numpy_decode.py).
+            np_moe, np_dense = (NumpyDecoderLayer(DecoderBlock(d, 8, ffn), 1) for ffn in (moe, dense))
+            a = x[0].numpy()
+            tm, td = best_times([lambda: np_moe.ffn(a), lambda: np_dense.ffn(a)], 20, rounds)
+            row(name, 1, "numpy (decoding)", f"{width}_1tok_numpy", tm, td, 1.3)
             # The layer and its matmul floor in the same rounds, so that both see the same load.
             x = torch.randn(256, d)
             experts_mm, hot_mm, dense_mm = matmuls_only(moe, dense, x)

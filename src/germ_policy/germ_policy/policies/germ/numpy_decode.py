@@ -38,8 +38,9 @@ def _gelu(x: np.ndarray) -> np.ndarray:
     return x * (0.5 + 0.5 * erf(x * _INV_SQRT2))
 
 
-class _Layer:
-    """One decoder block's weights, laid out for ``x @ W`` and with its KV cache."""
+class NumpyDecoderLayer:
+    """One decoder block (``modules/transformer.py``) for one token at a time: its weights, laid
+    out for ``x @ W``, and its KV cache."""
 
     def __init__(self, blk, max_len: int):
         from ...modules.moe import SparseMoE
@@ -78,16 +79,20 @@ class _Layer:
         s /= s.sum(axis=1, keepdims=True)
         y = (s[:, None, :] @ values).reshape(-1)
         x = x + (y @ self.out_w + self.out_b)
-        a = _layer_norm(x, *self.ln2, self.eps2)
+        return x + self.ffn(_layer_norm(x, *self.ln2, self.eps2))
+
+    def ffn(self, a: np.ndarray) -> np.ndarray:
+        """The block's FFN on one token: sparse MoE (clean top-k gating, as in eval) or dense."""
         if not self.moe:
-            return x + (_gelu(a @ self.w1 + self.b1) @ self.w2 + self.b2)
+            return _gelu(a @ self.w1 + self.b1) @ self.w2 + self.b2
         logits = (a @ self.w_gate).tolist()  # 8 floats: Python picks the top k faster than NumPy
-        experts = sorted(range(len(logits)), key=lambda i: -logits[i])[: self.top_k]
+        experts = sorted(range(len(logits)), key=lambda i: -logits[i])[: self.top_k]  # stable: ties to the lower
         exps = [math.exp(logits[e] - logits[experts[0]]) for e in experts]
         total = sum(exps)
+        y = 0.0
         for e, g in zip(experts, exps):
-            x = x + (g / total) * (_gelu(a @ self.w1[e] + self.b1[e]) @ self.w2[e] + self.b2[e])
-        return x
+            y = y + (g / total) * (_gelu(a @ self.w1[e] + self.b1[e]) @ self.w2[e] + self.b2[e])
+        return y
 
 
 class NumpyGreedyDecoder:
@@ -109,7 +114,7 @@ class NumpyGreedyDecoder:
             raise ValueError(f"NumPy decoding does not support {reason}; use GermModel.greedy_decode")
         c = model.config
         self.dims, self.num_bins, self.num_prefix = c.action_dims, c.num_bins, model.num_prefix
-        self.layers = [_Layer(blk, model.num_prefix + c.action_dims) for blk in model.decoder.blocks]
+        self.layers = [NumpyDecoderLayer(blk, model.num_prefix + c.action_dims) for blk in model.decoder.blocks]
         self.ln_f, self.eps_f = (_f32(model.decoder.ln_f.weight), _f32(model.decoder.ln_f.bias)), model.decoder.ln_f.eps
         self.head_w, self.head_b = _f32(model.head.weight.T), _f32(model.head.bias)
         self.pos = _f32(model.pos_embed)
