@@ -102,3 +102,28 @@ def test_the_steps_keep_numpy_blas_on_one_thread_and_restore_it(monkeypatch):
     decoder.decode(*model.decode_prefix(tokens))
     assert len(seen) == model.config.action_dims - 1 and all(set(s) == {1} for s in seen)
     assert blas_threads() == before
+
+
+def test_concurrent_decodes_do_not_share_a_kv_cache():
+    """The KV buffers belong to the decoder: two threads deciding at once (a multi-threaded
+    executor) must each get their own observation's bins."""
+    import threading
+    torch.manual_seed(0)
+    model = _trained_looking(GermModel(small_config("germ")).eval())
+    decoder = NumpyGreedyDecoder(model)
+    g = torch.Generator().manual_seed(3)
+    prefixes = [model.decode_prefix(torch.randn(1, model.config.history, model.config.tokens_per_image,
+                                                model.config.d_model, generator=g)) for _ in range(2)]
+    expected = [decoder.decode(*p)[1] for p in prefixes]
+    errors = []
+
+    def worker(i):
+        for _ in range(30):
+            if not np.array_equal(decoder.decode(*prefixes[i])[1], expected[i]):
+                errors.append(i)
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []

@@ -16,6 +16,7 @@ code use the torch path (``NumpyGreedyDecoder.unsupported``).
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from scipy.special import erf  # exact GELU, as torch's F.gelu (not the tanh approximation)
@@ -125,6 +126,7 @@ class NumpyGreedyDecoder:
         # for no gain (90 ms per decision's steps on 2 threads, 88 ms on 1, measured): the steps
         # run on one thread, as the policy's torch ops do.  Entering the limit costs ~40 us.
         self._blas = ThreadpoolController()
+        self._lock = threading.Lock()  # the KV buffers are the decoder's: one decode at a time
 
     def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
         """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
@@ -135,7 +137,7 @@ class NumpyGreedyDecoder:
         n = cache[0][0].shape[1]  # the prefix length: images' tokens + the start token
         if n != self.num_prefix + 1:
             raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
-        with self._blas.limit(limits=1, user_api="blas"):
+        with self._lock, self._blas.limit(limits=1, user_api="blas"):
             return self._decode(out, cache, n)
 
     def _decode(self, out, cache, n):
