@@ -83,7 +83,9 @@ class World:
         self._robot_qpos = self._robot_qpos_mask()
         self._kp0 = m.actuator_gainprm[:, 0].copy()
         self._kd0 = np.zeros(m.nu)
-        self._renderers: dict[tuple, mujoco.Renderer] = {}   # (h, w) RGB, ("segmentation", h, w)
+        # One renderer per image size, for RGB and segmentation alike: each costs ~0.4 s to
+        # create (GL context, model upload), 7 % of an evaluation episode when there were two.
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._head_opt = mujoco.MjvOption()
         self._head_opt.geomgroup[ROBOT_VISUAL_GROUP] = 0   # the head camera must not see the robot
         self._chase = mujoco.MjvCamera()
@@ -270,9 +272,7 @@ class World:
         max_w, max_h = self.model.vis.global_.offwidth, self.model.vis.global_.offheight
         if w > max_w or h > max_h:
             raise ValueError(f"render size {h}x{w} exceeds the offscreen buffer {max_h}x{max_w}")
-        r = self._renderers.get((h, w))
-        if r is None:
-            r = self._renderers[(h, w)] = mujoco.Renderer(self.model, h, w)
+        r = self._renderer(h, w)
         if camera == "head":
             r.update_scene(self.data, camera="head", scene_option=self._head_opt)
         elif camera == "top":
@@ -286,15 +286,21 @@ class World:
             r.update_scene(self.data, camera=cam)
         return r.render()
 
+    def _renderer(self, h: int, w: int) -> mujoco.Renderer:
+        r = self._renderers.get((h, w))
+        if r is None:
+            r = self._renderers[(h, w)] = mujoco.Renderer(self.model, h, w)
+        return r
+
     def head_segmentation(self) -> np.ndarray:
         """[H, W] int: the geom each head-camera pixel shows (its id), -1 where none is (the sky)."""
-        h, w = self.image_size
-        r = self._renderers.get(("segmentation", h, w))
-        if r is None:
-            r = self._renderers[("segmentation", h, w)] = mujoco.Renderer(self.model, h, w)
-            r.enable_segmentation_rendering()
+        r = self._renderer(*self.image_size)
         r.update_scene(self.data, camera="head", scene_option=self._head_opt)
-        seg = r.render()
+        r.enable_segmentation_rendering()   # for this render only (render restores the scene's flags)
+        try:
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
         ids, kinds = seg[..., 0], seg[..., 1]
         # int(): comparing an array with the pybind enum goes element by element in Python (~300x slower).
         return np.where(kinds == int(mujoco.mjtObj.mjOBJ_GEOM), ids, -1).astype(np.int64)

@@ -103,6 +103,8 @@ def test_head_pixels_of_counts_what_the_camera_sees_of_a_body(world):
     assert world.head_pixels_of("red_cube_geom") == n
     seg = world.head_segmentation()
     assert seg.shape == world.image_size and (seg[0] == -1).all()          # the top row is sky
+    # one renderer serves both: the frame after a segmentation render is the RGB one again
+    np.testing.assert_array_equal(world.render("head"), img.astype(np.uint8))
     assert (seg[-1] == world.model.geom("floor").id).all()                  # the bottom row floor
     world.reset(base_xy_yaw=(0, 0, math.pi))
     assert world.head_pixels_of("red_cube") == 0
