@@ -112,6 +112,9 @@ class TrainConfig:
                                        # a continuous action spread over many bins is otherwise held near 0
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
+    mc_mix: float = 0.0                # Q models: TD target <- (1 - mc_mix) TD + mc_mix * MC return, so that a
+                                       # failure's 0 reaches its early steps at once (0 = the paper's one-step
+                                       # TD; rl/q_learning_loss.py)
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
     grounding_weight: float = 0.0      # weight of the auxiliary target-place loss on the image tokens
                                        # (0 = off); the policies did not learn which object is named
@@ -283,7 +286,7 @@ class TrainingObjective(nn.Module):
             # A transition may span several ticks (the dataset's next state): discount them all.
             gamma = self.cfg.gamma ** self.model.config.transition_ticks
             targets = q_learning_targets(t_logits.float(), next_first.float(), reward, done, mc_return,
-                                         gamma, self.cfg.mc_lower_bound, valid)
+                                         gamma, self.cfg.mc_lower_bound, valid, self.cfg.mc_mix)
             loss, metrics = q_learning_loss(logits.float(), actions, targets, self.cfg.alpha, valid, weights,
                                             self.cfg.td_loss, self.cfg.neighbour_bins)
             if self.cfg.bc_weight > 0:
@@ -409,7 +412,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
                 "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau",
-                "mc_lower_bound", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
+                "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
                 "seed", "init")
 
 
@@ -688,7 +691,7 @@ def train(cfg: TrainConfig) -> Path:
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints",
                 "cache_episodes", "neighbour_bins")
 _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
-                  "pass_weight", "keyframe_weight", "bc_weight", "grad_clip")
+                  "pass_weight", "keyframe_weight", "bc_weight", "grad_clip", "mc_mix")
 
 
 def parse_args(argv: list[str] | None) -> TrainConfig:
@@ -757,6 +760,10 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error("--neighbour-bins must be >= 0")
     if (a.td_loss != d.td_loss or a.neighbour_bins) and not model_cfg.use_q_learning:
         p.error(f"--td-loss and --neighbour-bins shape the Q models' loss; {a.model} imitates")
+    if not 0.0 <= a.mc_mix <= 1.0:
+        p.error("--mc-mix must be in [0, 1]")
+    if a.mc_mix > 0 and not model_cfg.use_q_learning:
+        p.error(f"--mc-mix shapes the Q models' targets; {a.model} imitates")
     if a.bc_weight > 0 and not model_cfg.use_q_learning:
         p.error(f"--bc-weight regularises the Q models; {a.model} already imitates")
     cfg = TrainConfig(

@@ -186,6 +186,26 @@ def test_targets_follow_the_paper_equations():
     torch.testing.assert_close(y_mc[2], torch.full((D,), 0.99).maximum(y[2]))
 
 
+def test_the_mc_mixture_pulls_every_step_of_a_failure_towards_zero():
+    """A failed episode's steps bootstrap a high value from the target net; with mc_mix they are
+    pulled to the (zero) Monte-Carlo return in proportion, a success's towards its return, and
+    the lower bound still holds."""
+    torch.manual_seed(0)
+    B, D, K = 3, 3, 5
+    t_logits, nxt = torch.full((B, D, K), 3.0), torch.full((B, K), 3.0)   # Q' ~ 0.95 everywhere
+    reward, done = torch.zeros(B), torch.zeros(B)
+    mc = torch.tensor([0.0, 0.0, 0.9])                                     # two failures, one success
+    td = q_learning_targets(t_logits, nxt, reward, done, mc, gamma=0.99)
+    half = q_learning_targets(t_logits, nxt, reward, done, mc, gamma=0.99, mc_mix=0.5)
+    full = q_learning_targets(t_logits, nxt, reward, done, mc, gamma=0.99, mc_mix=1.0, use_mc_lower_bound=False)
+    torch.testing.assert_close(half[:2], 0.5 * td[:2])                    # failures: halfway to 0
+    torch.testing.assert_close(half[2], torch.maximum(0.5 * td[2] + 0.45, torch.tensor(0.9)))
+    torch.testing.assert_close(full, mc[:, None].expand(B, D))             # lambda = 1: the return itself
+    assert torch.all(half >= mc[:, None])
+    with pytest.raises(ValueError, match="mc_mix"):
+        q_learning_targets(t_logits, nxt, reward, done, mc, gamma=0.99, mc_mix=1.5)
+
+
 def test_imitation_loss_is_cross_entropy_of_the_data_bins():
     logits = torch.randn(3, 12, 256)
     actions = torch.randint(0, 256, (3, 12))

@@ -8,6 +8,14 @@ TD targets, from the EMA target network (no gradient):
   * dim D-1:      y_i = r + gamma * (1 - done) * max_b Q'_0(s_{t+1}, b)   (next time step)
   * Monte-Carlo lower bound: y_i <- max(y_i, mc_return)  (sparse reward: the return of the
     data's own continuation is a value the optimal policy can always reach)
+  * ``mc_mix`` = lambda > 0 (off by default, not in the paper): first y_i <- (1 - lambda) y_i +
+    lambda mc_return.  Why: a one-step target moves a failed episode's 0 back one step per
+    target-network update, and at gamma = 0.999 over 50-200-step episodes it had not reached
+    their early steps after 1000 updates (Q of the data's bins 0.92 with the policy's own
+    failures in the data, 0.90 without; docs/results.md, 34th session).  The mixture gives
+    every step of a failure a pull towards 0 at once, at the price of the behaviour policy's
+    return leaking into the target (biased low where the data's continuation was worse than
+    the best one).
 
 Loss (mean over the batch, summed over dims), ``td_loss="mse"`` (the paper's):
   L = 1/2 (Q_i(s, a_data) - y_i)^2                                   TD error, MSE
@@ -46,13 +54,17 @@ from .weighting import weighted_mean
 
 def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Tensor, reward: torch.Tensor,
                        done: torch.Tensor, mc_return: torch.Tensor, gamma: float,
-                       use_mc_lower_bound: bool = True, valid: torch.Tensor | None = None) -> torch.Tensor:
+                       use_mc_lower_bound: bool = True, valid: torch.Tensor | None = None,
+                       mc_mix: float = 0.0) -> torch.Tensor:
     """TD targets [B, D] from the target network.
 
     target_logits:     [B, D, K] target net on (s_t, dataset bins), teacher-forced
     next_first_logits: [B, K]    target net's dim-0 logits on s_{t+1}
     valid:             [D, K]    bins each dim can take (default: all)
+    mc_mix:            lambda of the TD / Monte-Carlo mixture (module docstring; 0 = one-step TD)
     """
+    if not 0.0 <= mc_mix <= 1.0:
+        raise ValueError(f"mc_mix must be in [0, 1], got {mc_mix}")
     with torch.no_grad():
         q, q0 = torch.sigmoid(target_logits), torch.sigmoid(next_first_logits)
         if valid is not None:   # Q >= 0, so 0 never wins a max over valid bins
@@ -61,6 +73,8 @@ def q_learning_targets(target_logits: torch.Tensor, next_first_logits: torch.Ten
         q_next_step = q0.amax(dim=-1)                                                   # [B]
         last = reward + gamma * (1.0 - done) * q_next_step                              # [B]
         y = torch.cat([q_next_dim, last[:, None]], dim=1)                               # [B, D]
+        if mc_mix > 0:
+            y = (1.0 - mc_mix) * y + mc_mix * mc_return[:, None]
         if use_mc_lower_bound:
             y = torch.maximum(y, mc_return[:, None])
         return y
