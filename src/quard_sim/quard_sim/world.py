@@ -83,8 +83,8 @@ class World:
         self._robot_qpos = self._robot_qpos_mask()
         self._kp0 = m.actuator_gainprm[:, 0].copy()
         self._kd0 = np.zeros(m.nu)
-        # One renderer per image size, for RGB and segmentation alike: each costs ~0.4 s to
-        # create (GL context, model upload), 7 % of an evaluation episode when there were two.
+        # One renderer per image size, for RGB and segmentation alike: each costs ~0.45 s to
+        # create (GL context, model upload), and an evaluation episode builds a new world.
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._head_opt = mujoco.MjvOption()
         self._head_opt.geomgroup[ROBOT_VISUAL_GROUP] = 0   # the head camera must not see the robot

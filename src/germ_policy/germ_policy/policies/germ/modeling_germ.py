@@ -467,7 +467,7 @@ class GermPolicy:
         self.model.frozen_cache = None
         self.device = device
         # Greedy decoding on CPU runs its one-token steps in NumPy (numpy_decode.py: the same
-        # bins, ~2.5x less decode time); the torch path stays for GPUs, smoothing, beams and
+        # bins, a decision ~1.5x faster); the torch path stays for GPUs, smoothing, beams and
         # the models NumPy does not cover.
         use_numpy = numpy_decode and torch.device(device).type == "cpu" and beam_width == 1 and not smooth_bins \
             and NumpyGreedyDecoder.unsupported(self.model) is None

@@ -4,8 +4,9 @@ Why a second implementation of the decoder's forward: a decision decodes the 12 
 dims one token at a time, and a one-token layer is ~25 tiny operations on vectors of 128
 values.  Each costs little arithmetic, so what a layer costs is the per-operation overhead:
 ~4-10 us for a torch op on CPU (dispatch, autograd bookkeeping, nn.Module calls) against
-~1-2 us for a NumPy one.  Measured on the tiny preset, one CPU thread: the 12-dim decode
-~2.5x faster (``python benchmarks/latency.py`` prints both).  It is the same float32
+~1-2 us for a NumPy one.  Measured on ``checkpoints/germ_tiny``, one CPU thread: the 12-dim
+decode 36.7 -> 14.0 ms, a whole decision (with the new frame's encoding) ~1.5x faster
+(``python benchmarks/latency.py`` prints both paths).  It is the same float32
 arithmetic in the same model (``GermModel.greedy_decode`` stays the reference; tests check
 that both pick the same bins and that the logits agree to 1e-4).
 
