@@ -77,6 +77,8 @@ class EvalConfig:
     ros_rtf: float = 1.0                   # --ros: the simulator's real-time factor (0 = as fast as it can)
     smooth_bins: int = 0                   # in-process: decode the best window of 2s+1 bins (GermModel._argmax)
     beam_width: int = 1                    # in-process: beam search over the 12 dims (GermModel.beam_decode)
+    decide_hz: float = 5.0                 # in-process: decisions per second (a multiple of the bags' 5 Hz;
+                                           # the image history stays 0.2 s apart, PolicyRuntime)
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -192,7 +194,8 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
     success = SuccessConfig()
     if job.timeout > 0:
         success.timeouts = {f: job.timeout for f in success.timeouts}
-    ep = Episode(EpisodeConfig(split=job.split, scene=SceneConfig(**job.scene), success=success))
+    ep = Episode(EpisodeConfig(split=job.split, scene=SceneConfig(**job.scene), success=success,
+                               policy_hz=cfg.decide_hz if cfg.driver == "policy" else 5.0))
     try:
         scene = ep.reset(family=job.family, seed=job.seed, target=job.target, instruction=job.instruction,
                          split=job.split, gait=job.gait)
@@ -212,7 +215,8 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             return expert.act(state)
     else:
         policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width)
-        runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size)))
+        runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
+                                                      period=1.0 / cfg.decide_hz))
         runtime.set_instruction(scene.instruction)
 
         def on_frame(t, rgb):
@@ -224,7 +228,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
 
         def act(state):
             # The frame of this very tick joins the history before the decision,
-            # as the collector records it (one frame per 5 Hz tick).
+            # as the collector records it (one frame per 5 Hz tick; per decision at --decide-hz).
             on_frame(world.time, world.render("head"))
             return runtime.decide(world.time)
 
@@ -318,13 +322,15 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     summary = summarise(results)
     label = cfg.checkpoint if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
-            "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
+            "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
+            "decide_hz": cfg.decide_hz, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
              f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}"
              f"{f', bins smoothed over {2 * cfg.smooth_bins + 1}' if cfg.smooth_bins else ''}"
-             f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}, {wall_s:.0f} s wall", "",
+             f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}"
+             f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -408,6 +414,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--beam-width", type=int, default=1,
                     help="in-process: keep the N best partial actions over the 12 dims and take the best "
                          "whole one (Q of the last dim, or summed log-probability) instead of greedy decoding")
+    ap.add_argument("--decide-hz", type=float, default=5.0,
+                    help="in-process: decide this many times a second, a whole multiple of the bags' 5 Hz "
+                         "(the image history stays one frame per 0.2 s, as trained; 10 reacts twice as soon)")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -417,6 +426,12 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--scenes-from takes each scene's gait word from its bag: not with --episodes-file or --gaits")
     if not 0 <= a.latency_ms < 200:
         ap.error("--latency-ms must be in [0, 200) (one 5 Hz policy period)")
+    k = a.decide_hz / 5.0
+    if a.decide_hz <= 0 or abs(k - round(k)) > 1e-6 or a.decide_hz > 50:
+        ap.error("--decide-hz must be a whole multiple of 5 (the bags' rate), at most 50")
+    if a.decide_hz != 5.0 and (a.ros or a.latency_ms or a.driver != "policy"):
+        ap.error("--decide-hz is for in-process policy runs without --latency-ms "
+                 "(through the graph: policy_node's rate_hz)")
     if a.ros_rtf < 0:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
@@ -430,7 +445,7 @@ def parse_args(argv) -> EvalConfig:
                       scenes_from=tuple(a.scenes_from),
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
-                      smooth_bins=a.smooth_bins, beam_width=a.beam_width)
+                      smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz)
 
 
 def main(argv=None) -> int:

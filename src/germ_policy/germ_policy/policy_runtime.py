@@ -21,10 +21,13 @@ evaluation, so both see the robot the same way:
   from then on it stands with terminate set until the next instruction, rather
   than walking off again while the simulator takes its verdict.
 
-The history holds one frame per policy tick (5 Hz), not every 10 Hz camera
-frame: that is what the dataset's samples are (step frames at the same tick
-offsets), so training and run time see the same time span.  The first
-frame is repeated until the history is full, as in training.
+The history holds one frame per recorded tick (``history_tick``, 0.2 s: the bags'
+5 Hz), not every 10 Hz camera frame: that is what the dataset's samples are (step
+frames at the same tick offsets), so training and run time see the same time span.
+A policy deciding faster than it was recorded (``period`` 0.1 s) keeps a frame per
+decision and reads the history's frames ``history_tick`` apart all the same: it reacts
+sooner and sees what it was trained on.  The first frame is repeated until the
+history is full, as in training.
 """
 from __future__ import annotations
 
@@ -71,8 +74,11 @@ class FrameHistory:
     Before the episode has that many ticks, its first frame stands in for the missing ones,
     as in training."""
 
-    def __init__(self, offsets):
-        self.offsets = tuple(int(k) for k in offsets)
+    def __init__(self, offsets, every: int = 1):
+        """``every``: decisions per recorded tick (the offsets count ticks; 2 at 10 Hz for 5 Hz bags)."""
+        if int(every) != every or every < 1:
+            raise ValueError(f"every must be a whole number >= 1, got {every}")
+        self.offsets = tuple(int(k) * int(every) for k in offsets)
         if not self.offsets or min(self.offsets) < 0:
             raise ValueError(f"offsets must be ticks >= 0, got {list(self.offsets)}")
         self._ticks: deque[np.ndarray] = deque(maxlen=max(self.offsets) + 1)
@@ -93,16 +99,17 @@ class FrameHistory:
         return np.stack([self._ticks[newest - k] for k in self.offsets])
 
     @classmethod
-    def of(cls, policy) -> "FrameHistory":
+    def of(cls, policy, every: int = 1) -> "FrameHistory":
         """The history a policy reads: its ``history_offsets``, else ``history`` consecutive ticks."""
         offsets = getattr(policy, "history_offsets", None)
-        return cls(offsets if offsets is not None else range(policy.history - 1, -1, -1))
+        return cls(offsets if offsets is not None else range(policy.history - 1, -1, -1), every)
 
 
 @dataclass
 class RuntimeConfig:
     stale_after: float = 1.0        # s: older images make the robot stand
     period: float = 0.2             # s between decisions (1 / policy rate)
+    history_tick: float = 0.2       # s between the history's frames: the rate the bags were recorded at
     image_size: tuple[int, int] = (128, 128)   # (H, W) the policy is fed
 
 
@@ -112,7 +119,11 @@ class PolicyRuntime:
         self.policy = policy
         self.cfg = cfg or RuntimeConfig()
         self.instruction = ""
-        self.frames = FrameHistory.of(policy)
+        every = self.cfg.history_tick / self.cfg.period if self.cfg.period > 0 else 0.0
+        if abs(every - round(every)) > 1e-6 or round(every) < 1:
+            raise ValueError(f"the decision period ({self.cfg.period:g} s) must divide the history's tick "
+                             f"({self.cfg.history_tick:g} s, the bags' rate) a whole number of times")
+        self.frames = FrameHistory.of(policy, round(every))
         self.latest: np.ndarray | None = None
         self.last_image_time: float | None = None
         self.episode_over = False

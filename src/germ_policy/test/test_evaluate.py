@@ -87,7 +87,8 @@ def test_failure_table_tells_spinning_and_walking_off_apart():
     assert len(note) == 1 and "successes 0.80 m (1), failures 0.20 m (2)" in note[0]
 
 
-def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch):
+@pytest.mark.parametrize("decide_hz", [5.0, 10.0])
+def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch, decide_hz):
     import torch
 
     from _germ_testing import never_terminates, small_config
@@ -108,16 +109,20 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
     f = tmp_path / "one.jsonl"
     f.write_text(json.dumps({"family": "go_to", "seed": 3, "timeout": 1.0}) + "\n")
     cfg = ev.EvalConfig(driver="policy", checkpoint=str(ckpt), episodes_file=str(f), workers=1, videos=0,
-                        out=tmp_path / "out", smooth_bins=2)
+                        out=tmp_path / "out", smooth_bins=2, decide_hz=decide_hz)
     summary = ev.evaluate(cfg, progress=False)
     assert summary["episodes"] == 1
     assert ev._DRIVER["policy"].smooth_bins == 2   # --smooth-bins reaches the decoder
     result = json.loads((tmp_path / "out" / "results.json").read_text())["results"][0]
     assert result["status"] in ("timeout", "failure")
-    # 5 Hz over ~1 s: about 5 decisions; each new decision shifts the history by exactly one frame
-    assert 4 <= len(seen) <= 7
-    for prev, cur in zip(seen, seen[1:]):
+    # 5 Hz over ~1 s: about 5 decisions; each new decision shifts the history by exactly one frame.
+    # At 10 Hz twice as many, and the history (frames 0.2 s apart) shifts by one every second decision.
+    k = int(decide_hz / 5)
+    assert 4 * k <= len(seen) <= 7 * k
+    for prev, cur in zip(seen, seen[k:]):
         assert (cur[:-1] == prev[1:]).all()
+    if k > 1:
+        assert not all((a[:-1] == b[1:]).all() for a, b in zip(seen, seen[1:]))
 
 
 def test_plan_cycles_the_given_gait_words():
@@ -130,6 +135,13 @@ def test_latency_option_is_bounded_and_in_process_only():
     assert parse_args(["--driver", "expert", "--latency-ms", "100"]).latency_ms == 100.0
     assert parse_args(["--driver", "expert", "--smooth-bins", "3"]).smooth_bins == 3
     assert parse_args(["--driver", "expert", "--beam-width", "4"]).beam_width == 4
+    assert parse_args(["--checkpoint", "c", "--decide-hz", "10"]).decide_hz == 10.0
+    for bad in (["--decide-hz", "7"], ["--decide-hz", "0"], ["--decide-hz", "10", "--ros"],
+                ["--decide-hz", "10", "--latency-ms", "20"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--checkpoint", "c", *bad])
+    with pytest.raises(SystemExit):
+        parse_args(["--driver", "expert", "--decide-hz", "10"])
     for bad in (["--latency-ms", "200"], ["--latency-ms", "-1"], ["--latency-ms", "50", "--ros"],
                 ["--smooth-bins", "-1"], ["--smooth-bins", "2", "--ros"], ["--beam-width", "0"],
                 ["--beam-width", "4", "--ros"], ["--beam-width", "4", "--smooth-bins", "1"]):

@@ -123,6 +123,25 @@ def test_an_uneven_history_matches_the_datasets_state_windows():
     assert [[int(im[0, 0, 0]) for im in call[0]] for call in pol.calls] == windows[:, :len(ticks)].tolist()
 
 
+def test_deciding_at_twice_the_bags_rate_keeps_the_history_a_tick_apart():
+    """At 10 Hz (period 0.1 s) every decision reads frames 0.2 s apart, as the 5 Hz bags'
+    windows: the frames of decisions n, n-2, n-4, not n, n-1, n-2."""
+    pol = RecordingPolicy()
+    rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8), period=0.1))
+    rt.set_instruction("a")
+    for n in range(8):
+        rt.add_frame(frame(n + 1), 0.1 * n)
+        rt.decide(0.1 * n)
+    seen = [[int(im[0, 0, 0]) for im in call[0]] for call in pol.calls]
+    assert len(seen) == 8
+    assert seen[3] == [1, 2, 4] and seen[6] == [3, 5, 7] and seen[7] == [4, 6, 8]
+    h = FrameHistory((4, 2, 0), every=2)
+    assert h.offsets == (8, 4, 0)
+    for bad in (0.15, 0.3, 0.0):
+        with pytest.raises(ValueError, match="whole number"):
+            PolicyRuntime(RecordingPolicy(), RuntimeConfig(image_size=(8, 8), period=bad))
+
+
 def test_a_new_instruction_clears_the_history():
     pol = RecordingPolicy()
     rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
