@@ -52,6 +52,8 @@ class PolicyNode(Node):
         self.period = 1.0 / float(g("rate_hz"))
         self.runtime = PolicyRuntime(policy, RuntimeConfig(stale_after=float(g("stale_after")), image_size=size,
                                                            period=self.period))
+        if self.runtime.history_note:
+            self.get_logger().warn(self.runtime.history_note)
         self.follow = bool(g("follow_episode_instruction"))
         self.on_frames = bool(g("decide_on_frames"))
         self.last_frame_decision = -float("inf")

@@ -26,7 +26,7 @@ The history holds one frame per recorded tick (``history_tick``, 0.2 s: the bags
 frames at the same tick offsets), so training and run time see the same time span.
 A policy deciding faster than it was recorded (``period`` 0.1 s) keeps a frame per
 decision and reads the history's frames ``history_tick`` apart all the same: it reacts
-sooner and sees what it was trained on.  The first frame is repeated until the
+sooner and sees what it was trained on (other rates: ``history_note``).  The first frame is repeated until the
 history is full, as in training.
 """
 from __future__ import annotations
@@ -119,10 +119,18 @@ class PolicyRuntime:
         self.policy = policy
         self.cfg = cfg or RuntimeConfig()
         self.instruction = ""
-        every = self.cfg.history_tick / self.cfg.period if self.cfg.period > 0 else 0.0
+        if self.cfg.period <= 0:
+            raise ValueError(f"period must be > 0 s, got {self.cfg.period:g}")
+        every = self.cfg.history_tick / self.cfg.period
+        # A rate that is not a whole multiple of the bags' (a slow machine's 3 Hz) keeps one
+        # frame per decision: the history then spans another time than in training (history_note).
+        self.history_note = ""
         if abs(every - round(every)) > 1e-6 or round(every) < 1:
-            raise ValueError(f"the decision period ({self.cfg.period:g} s) must divide the history's tick "
-                             f"({self.cfg.history_tick:g} s, the bags' rate) a whole number of times")
+            self.history_note = (f"deciding every {self.cfg.period:g} s, not a whole fraction of the "
+                                 f"{self.cfg.history_tick:g} s the policy was trained on: its image history "
+                                 f"holds one frame per decision and spans {self.cfg.period / self.cfg.history_tick:.2f}x "
+                                 f"the trained time")
+            every = 1
         self.frames = FrameHistory.of(policy, round(every))
         self.latest: np.ndarray | None = None
         self.last_image_time: float | None = None

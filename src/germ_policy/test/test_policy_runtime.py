@@ -137,9 +137,12 @@ def test_deciding_at_twice_the_bags_rate_keeps_the_history_a_tick_apart():
     assert seen[3] == [1, 2, 4] and seen[6] == [3, 5, 7] and seen[7] == [4, 6, 8]
     h = FrameHistory((4, 2, 0), every=2)
     assert h.offsets == (8, 4, 0)
-    for bad in (0.15, 0.3, 0.0):
-        with pytest.raises(ValueError, match="whole number"):
-            PolicyRuntime(RecordingPolicy(), RuntimeConfig(image_size=(8, 8), period=bad))
+    assert rt.history_note == ""
+    # 3 Hz (a slow machine): one frame per decision, and a note that says the span differs
+    slow = PolicyRuntime(RecordingPolicy(), RuntimeConfig(image_size=(8, 8), period=1 / 3))
+    assert slow.frames.offsets == (2, 1, 0) and "1.67x" in slow.history_note
+    with pytest.raises(ValueError, match="period"):
+        PolicyRuntime(RecordingPolicy(), RuntimeConfig(image_size=(8, 8), period=0.0))
 
 
 def test_a_new_instruction_clears_the_history():
