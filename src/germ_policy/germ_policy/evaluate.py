@@ -234,7 +234,10 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
 
     trace = EpisodeTrace(scene, pixels_of=world.head_pixels_of)   # occlusion-aware "visible" too
     try:
-        report = ep.run(act, on_frame=on_frame, on_tick=trace.add, command_delay=cfg.latency_ms / 1000.0)
+        # Without a video the loop's own 10 Hz camera frames are never decided on (act renders
+        # the decision's frame itself): not rendering them saves ~15 % of an episode's time.
+        report = ep.run(act, on_frame=on_frame if writer else None, on_tick=trace.add,
+                        command_delay=cfg.latency_ms / 1000.0)
     finally:
         if writer:
             writer.close()

@@ -105,6 +105,14 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
         return original(self, images, instruction)
 
     monkeypatch.setattr(GermPolicy, "act", spy)
+    from quard_sim.world import World
+    renders, render = [], World.render
+
+    def count(self, camera="head", *a, **k):
+        renders.append(camera)
+        return render(self, camera, *a, **k)
+
+    monkeypatch.setattr(World, "render", count)
     ev._DRIVER.clear()
     f = tmp_path / "one.jsonl"
     f.write_text(json.dumps({"family": "go_to", "seed": 3, "timeout": 1.0}) + "\n")
@@ -123,6 +131,8 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
         assert (cur[:-1] == prev[1:]).all()
     if k > 1:
         assert not all((a[:-1] == b[1:]).all() for a, b in zip(seen, seen[1:]))
+    # without a video only the decisions' frames are rendered (the loop's camera frames would be unused)
+    assert renders.count("head") == len(seen)
 
 
 def test_plan_cycles_the_given_gait_words():
