@@ -77,6 +77,8 @@ class EvalConfig:
     ros_rtf: float = 1.0                   # --ros: the simulator's real-time factor (0 = as fast as it can)
     smooth_bins: int = 0                   # in-process: decode the best window of 2s+1 bins (GermModel._argmax)
     beam_width: int = 1                    # in-process: beam search over the 12 dims (GermModel.beam_decode)
+    ensemble: tuple[str, ...] = ()         # in-process: more checkpoints deciding with `checkpoint`
+                                           # (their values averaged per dim, policies/germ/ensemble.py)
     decide_hz: float = 5.0                 # in-process: decisions per second (a multiple of the bags' 5 Hz;
                                            # the image history stays 0.2 s apart, PolicyRuntime)
 
@@ -172,12 +174,16 @@ def plan(cfg: EvalConfig) -> list[EvalEpisode]:
 _DRIVER = {}
 
 
-def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1):
+def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble: tuple[str, ...] = ()):
     if "policy" not in _DRIVER:          # loaded once per worker process
         import torch
         from germ_policy.policies.germ.modeling_germ import GermPolicy
         torch.set_num_threads(1)
-        _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins, beam_width=beam_width)
+        if ensemble:
+            from germ_policy.policies.germ.ensemble import EnsemblePolicy
+            _DRIVER["policy"] = EnsemblePolicy.load([checkpoint, *ensemble])
+        else:
+            _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins, beam_width=beam_width)
     return _DRIVER["policy"]
 
 
@@ -214,7 +220,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         def act(state):
             return expert.act(state)
     else:
-        policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width)
+        policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width, cfg.ensemble)
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
                                                       period=1.0 / cfg.decide_hz))
         runtime.set_instruction(scene.instruction)
@@ -323,17 +329,19 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
 
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(results)
-    label = cfg.checkpoint if cfg.driver == "policy" else "privileged expert"
+    label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
-            "decide_hz": cfg.decide_hz, "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
+            "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble),
+            "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
              f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}"
              f"{f', bins smoothed over {2 * cfg.smooth_bins + 1}' if cfg.smooth_bins else ''}"
              f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}"
-             f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}, {wall_s:.0f} s wall", "",
+             f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}"
+             f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -420,6 +428,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--decide-hz", type=float, default=5.0,
                     help="in-process: decide this many times a second, a whole multiple of the bags' 5 Hz "
                          "(the image history stays one frame per 0.2 s, as trained; 10 reacts twice as soon)")
+    ap.add_argument("--ensemble", nargs="+", default=[], metavar="CHECKPOINT",
+                    help="in-process: these checkpoints decide together with --checkpoint, their per-dim "
+                         "values averaged (Q for Q-learning models, probabilities for imitation ones)")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -435,6 +446,8 @@ def parse_args(argv) -> EvalConfig:
     if a.decide_hz != 5.0 and (a.ros or a.latency_ms or a.driver != "policy"):
         ap.error("--decide-hz is for in-process policy runs without --latency-ms "
                  "(through the graph: policy_node's rate_hz)")
+    if a.ensemble and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1):
+        ap.error("--ensemble is for in-process policy runs with greedy decoding")
     if a.ros_rtf < 0:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
@@ -448,7 +461,8 @@ def parse_args(argv) -> EvalConfig:
                       scenes_from=tuple(a.scenes_from),
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
-                      smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz)
+                      smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
+                      ensemble=tuple(a.ensemble))
 
 
 def main(argv=None) -> int:

@@ -24,6 +24,18 @@ def never_terminates(model):
     return model
 
 
+def trained_looking(model, seed: int = 1):
+    """Gates start at zero (every expert ties); spread them as training does, so that the
+    top-2 choice is decided by the token, and give the head distinct biases."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for blk in model.decoder.blocks:
+            if hasattr(blk.ffn, "w_gate"):
+                blk.ffn.w_gate.copy_(torch.randn(blk.ffn.w_gate.shape, generator=g))
+        model.head.bias.copy_(torch.randn(model.head.bias.shape, generator=g))
+    return model
+
+
 def random_batch(cfg: GermConfig, batch: int = 2, frames: int | None = None, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     F = cfg.history + 1 if frames is None else frames

@@ -152,6 +152,11 @@ def test_latency_option_is_bounded_and_in_process_only():
             parse_args(["--checkpoint", "c", *bad])
     with pytest.raises(SystemExit):
         parse_args(["--driver", "expert", "--decide-hz", "10"])
+    assert parse_args(["--checkpoint", "c", "--ensemble", "d", "e"]).ensemble == ("d", "e")
+    for bad in (["--ensemble", "d", "--ros"], ["--ensemble", "d", "--beam-width", "2"],
+                ["--ensemble", "d", "--smooth-bins", "1"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--checkpoint", "c", *bad])
     for bad in (["--latency-ms", "200"], ["--latency-ms", "-1"], ["--latency-ms", "50", "--ros"],
                 ["--smooth-bins", "-1"], ["--smooth-bins", "2", "--ros"], ["--beam-width", "0"],
                 ["--beam-width", "4", "--ros"], ["--beam-width", "4", "--smooth-bins", "1"]):
@@ -188,3 +193,30 @@ def test_scenes_from_bags_rerun_the_recorded_scenes_first_n_per_family(tmp_path,
     record("f", "go_to", 2, "trotting", instruction=episode_scene("go_to", 9).instruction)
     with pytest.raises(ValueError, match="f: seed 2 gives the scene"):
         ev.scenes_from_bags([tmp_path / "bags"], families=("go_to",), per_family=5)
+
+
+def test_an_ensemble_of_one_checkpoint_twice_drives_as_that_checkpoint(tmp_path):
+    """--ensemble reaches the episode: the same checkpoint twice averages equal values, so every
+    decision, and the episode's end, is the checkpoint's own."""
+    import torch
+
+    from _germ_testing import never_terminates, small_config, trained_looking
+    from germ_policy.policies.germ.ensemble import EnsemblePolicy
+    from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
+
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(trained_looking(GermModel(small_config("germ", pretrained_backbone=False)))),
+                           tmp_path / "ckpt")
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "go_to", "seed": 5, "timeout": 2.0}) + "\n")
+    runs = {}
+    for name, ensemble in (("alone", ()), ("twice", (str(ckpt),))):
+        ev._DRIVER.clear()
+        cfg = ev.EvalConfig(driver="policy", checkpoint=str(ckpt), episodes_file=str(f), workers=1, videos=0,
+                            out=tmp_path / name, ensemble=ensemble)
+        ev.evaluate(cfg, progress=False)
+        assert isinstance(ev._DRIVER["policy"], EnsemblePolicy) == bool(ensemble)
+        runs[name] = json.loads((tmp_path / name / "results.json").read_text())
+    assert runs["twice"]["ensemble"] == [str(ckpt)]
+    a, b = runs["alone"]["results"][0], runs["twice"]["results"][0]
+    assert (a["status"], a["elapsed"], a["trace"]) == (b["status"], b["elapsed"], b["trace"])

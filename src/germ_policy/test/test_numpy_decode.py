@@ -5,23 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from _germ_testing import random_batch, small_config
+from _germ_testing import random_batch, small_config, trained_looking
 from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, load_pretrained
 from germ_policy.policies.germ.numpy_decode import NumpyGreedyDecoder
 
 CHECKPOINT = Path(__file__).resolve().parents[3] / "checkpoints" / "germ_tiny"
-
-
-def _trained_looking(model: GermModel) -> GermModel:
-    """Gates start at zero (every expert ties); spread them as training does, so that the
-    top-2 choice is decided by the token, and give the head distinct biases."""
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():
-        for blk in model.decoder.blocks:
-            if hasattr(blk.ffn, "w_gate"):
-                blk.ffn.w_gate.copy_(torch.randn(blk.ffn.w_gate.shape, generator=g))
-        model.head.bias.copy_(torch.randn(model.head.bias.shape, generator=g))
-    return model
 
 
 def _assert_same_decisions(model: GermModel, observations: int, d_model: int, tokens_per_image: int):
@@ -40,7 +28,7 @@ def _assert_same_decisions(model: GermModel, observations: int, d_model: int, to
 @pytest.mark.parametrize("model_name", ["germ", "rt1"])   # sparse MoE and dense FFN layers
 def test_numpy_decoding_picks_the_bins_of_the_torch_decoder(model_name):
     torch.manual_seed(0)
-    model = _trained_looking(GermModel(small_config(model_name)).eval())
+    model = trained_looking(GermModel(small_config(model_name)).eval())
     _assert_same_decisions(model, 10, model.config.d_model, model.config.tokens_per_image)
 
 
@@ -51,7 +39,7 @@ def test_the_committed_checkpoint_decodes_the_same_both_ways():
 
 def test_the_policy_decodes_in_numpy_on_cpu_with_the_same_commands():
     torch.manual_seed(0)
-    model = _trained_looking(GermModel(small_config("germ")).eval())
+    model = trained_looking(GermModel(small_config("germ")).eval())
     fast, reference = GermPolicy(model), GermPolicy(model, numpy_decode=False)
     assert fast.numpy_decoder is not None and reference.numpy_decoder is None
     images, _, _ = random_batch(model.config, batch=3, frames=6)
@@ -109,7 +97,7 @@ def test_concurrent_decodes_do_not_share_a_kv_cache():
     executor) must each get their own observation's bins."""
     import threading
     torch.manual_seed(0)
-    model = _trained_looking(GermModel(small_config("germ")).eval())
+    model = trained_looking(GermModel(small_config("germ")).eval())
     decoder = NumpyGreedyDecoder(model)
     g = torch.Generator().manual_seed(3)
     prefixes = [model.decode_prefix(torch.randn(1, model.config.history, model.config.tokens_per_image,

@@ -512,6 +512,20 @@ class GermPolicy:
     @torch.no_grad()
     def act(self, images, instruction: str) -> tuple[np.ndarray, np.ndarray]:
         """images uint8 [history, H, W, 3] (oldest first) + instruction -> (bins int64 [12], command [12])."""
+        tokens = self.tokens(images, instruction)
+        if self.numpy_decoder is not None:
+            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
+        elif self.beam_width > 1:
+            bins, _ = self.model.beam_decode(tokens, self.beam_width)
+        else:
+            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins)
+        bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
+        return bins, action_tokenizer.decode(bins)
+
+    @torch.no_grad()
+    def tokens(self, images, instruction: str) -> torch.Tensor:
+        """images uint8 [history, H, W, 3] + instruction -> the frames' tokens [1, history, S, d]
+        (each frame encoded once per instruction: the cache above)."""
         frames = torch.as_tensor(np.asarray(images))
         if frames.dtype != torch.uint8 or frames.shape[:1] != (self.history,) or frames.ndim != 4 \
                 or frames.shape[-1] != 3:
@@ -529,12 +543,4 @@ class GermPolicy:
                     self._tokens.popitem(last=False)
             self._tokens.move_to_end(key)
             toks.append(self._tokens[key])
-        tokens = torch.stack(toks)[None]
-        if self.numpy_decoder is not None:
-            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
-        elif self.beam_width > 1:
-            bins, _ = self.model.beam_decode(tokens, self.beam_width)
-        else:
-            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins)
-        bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
-        return bins, action_tokenizer.decode(bins)
+        return torch.stack(toks)[None]

@@ -142,17 +142,30 @@ class NumpyGreedyDecoder:
             return self._decode(out, cache, n)
 
     def _decode(self, out, cache, n):
-        for layer, (k, v) in zip(self.layers, cache):
-            layer.k[:, :n], layer.v[:, :n] = k, v
+        self.load_prefix(cache)
         bins = np.zeros(self.dims, np.int64)
         logits = np.zeros((self.dims, self.num_bins), np.float32)
         for i in range(self.dims):
-            logits[i] = out @ self.head_w + self.head_b
+            logits[i] = self.logits(out)
             bins[i] = int(np.argmax(logits[i] + self.invalid[i]))
             if i == self.dims - 1:
                 break
-            x = self.action_embed[i * self.num_bins + bins[i]] + self.pos[n + i]  # dim i's bin, at position n + i
-            for layer in self.layers:
-                x = layer.step(x, n + i)
-            out = _layer_norm(x, *self.ln_f, self.eps_f)
+            out = self.feed(i, bins[i], n)
         return bins, logits
+
+    # -- the steps of a decode, for a caller that picks the bins itself (ensemble.py) --
+    def load_prefix(self, cache: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        n = cache[0][0].shape[1]
+        for layer, (k, v) in zip(self.layers, cache):
+            layer.k[:, :n], layer.v[:, :n] = k, v
+
+    def logits(self, out: np.ndarray) -> np.ndarray:
+        """The head's logits [K] for the next dim from the decoder's output ``out`` [d]."""
+        return out @ self.head_w + self.head_b
+
+    def feed(self, i: int, bin_: int, n: int) -> np.ndarray:
+        """Dim i's chosen bin in at position n + i -> the decoder's output there (for dim i + 1)."""
+        x = self.action_embed[i * self.num_bins + int(bin_)] + self.pos[n + i]
+        for layer in self.layers:
+            x = layer.step(x, n + i)
+        return _layer_norm(x, *self.ln_f, self.eps_f)
