@@ -7,6 +7,8 @@ stepping, base state, cameras and contact checks for the task rules.
 from __future__ import annotations
 
 import math
+import os
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -17,6 +19,54 @@ from quard_sim.robot_model import (
     FOOT_GEOMS, HOME_Q, JOINT_NAMES, ROBOT_VISUAL_GROUP, TRUNK_BODY, ModelConfig, build_model)
 
 CAMERAS = ("head", "chase", "top")
+
+_GL = threading.local()   # this thread's GL context, shared by its renderers
+
+
+class SharedGLRenderer(mujoco.Renderer):
+    """``mujoco.Renderer`` on a GL context shared by all of this thread's renderers.
+
+    Why: each ``mujoco.Renderer`` makes its own GL context, and the first ``MjrContext``
+    made in a fresh context costs ~0.5 s on the CPU's software GL (llvmpipe compiles its
+    shaders per context; a second one in the same context ~0.1 s).  A new scene is a new
+    model, so the evaluator and the collector paid that for every episode (~0.7 s of a
+    ~3 s episode).  Same pixels (a test compares them with ``mujoco.Renderer``'s).
+    Built on ``mujoco.Renderer``'s own attributes (mujoco is pinned); each render binds
+    its own offscreen buffer first, since the context is shared."""
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000):
+        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+            raise ValueError(f"image {height}x{width} exceeds the model's offscreen buffer "
+                             f"{model.vis.global_.offheight}x{model.vis.global_.offwidth}")
+        ctx = getattr(_GL, "context", None)
+        if ctx is None or _GL.pid != os.getpid():   # a forked worker makes its own (GL does not survive fork)
+            from mujoco import gl_context
+            ctx = _GL.context = gl_context.GLContext(model.vis.global_.offwidth, model.vis.global_.offheight)
+            _GL.pid = os.getpid()
+        self._gl_context = ctx    # shared: close() below frees only this renderer's MjrContext
+        self._width, self._height, self._model = width, height, model
+        self._scene = mujoco.MjvScene(model=model, maxgeom=max_geom)
+        self._scene_option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        ctx.make_current()
+        self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._depth_rendering = False
+        self._segmentation_rendering = False
+
+    def render(self, *, out: np.ndarray | None = None) -> np.ndarray:
+        if self._mjr_context is None:
+            raise RuntimeError("render cannot be called after close.")
+        self._gl_context.make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        return super().render(out=out)
+
+    def close(self) -> None:
+        if getattr(self, "_mjr_context", None) is not None:
+            self._gl_context.make_current()
+            self._mjr_context.free()
+        self._mjr_context = None
 
 
 @dataclass
@@ -289,7 +339,7 @@ class World:
     def _renderer(self, h: int, w: int) -> mujoco.Renderer:
         r = self._renderers.get((h, w))
         if r is None:
-            r = self._renderers[(h, w)] = mujoco.Renderer(self.model, h, w)
+            r = self._renderers[(h, w)] = SharedGLRenderer(self.model, h, w)
         return r
 
     def head_segmentation(self) -> np.ndarray:

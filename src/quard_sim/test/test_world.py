@@ -112,6 +112,34 @@ def test_head_pixels_of_counts_what_the_camera_sees_of_a_body(world):
         world.head_pixels_of("no_such_body")
 
 
+def test_renderers_sharing_a_gl_context_draw_what_mujocos_own_renderer_draws():
+    """Worlds alive at once share this thread's GL context (SharedGLRenderer): each still draws
+    its own scene, pixel for pixel as a mujoco.Renderer with a context of its own, in any order,
+    and closing one leaves the others drawing."""
+    def _add_green(spec):
+        spec.worldbody.add_body(name="g", pos=[1.0, 0.0, 0.1]).add_geom(
+            type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.15], rgba=[0.1, 0.9, 0.1, 1])
+
+    worlds = [World(add_objects=_add_box, image_size=(96, 128)), World(add_objects=_add_green, image_size=(96, 128))]
+    try:
+        for w in worlds:
+            w.reset()
+        own = []
+        for w in worlds:
+            with mujoco.Renderer(w.model, 96, 128) as r:
+                r.update_scene(w.data, camera="head", scene_option=w._head_opt)
+                own.append(r.render())
+        assert not np.array_equal(own[0], own[1])
+        for w, ref in [(worlds[1], own[1]), (worlds[0], own[0]), (worlds[1], own[1])]:
+            np.testing.assert_array_equal(w.render("head"), ref)
+        assert worlds[0]._renderers[(96, 128)]._gl_context is worlds[1]._renderers[(96, 128)]._gl_context
+        worlds[0].close()
+        np.testing.assert_array_equal(worlds[1].render("head"), own[1])
+    finally:
+        for w in worlds:
+            w.close()
+
+
 def test_geom_contact_and_fallen(world):
     world.reset()
     assert world.geom_contact("FL", "floor")
