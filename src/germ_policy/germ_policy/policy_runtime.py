@@ -26,8 +26,8 @@ The history holds one frame per recorded tick (``history_tick``, 0.2 s: the bags
 frames at the same tick offsets), so training and run time see the same time span.
 A policy deciding faster than it was recorded (``period`` 0.1 s) keeps a frame per
 decision and reads the history's frames ``history_tick`` apart all the same: it reacts
-sooner and sees what it was trained on (other rates: ``history_note``).  The first frame is repeated until the
-history is full, as in training.
+sooner and sees what it was trained on (other rates: ``history_note``).  The first
+frame is repeated until the history is full, as in training.
 """
 from __future__ import annotations
 
@@ -126,10 +126,10 @@ class PolicyRuntime:
         # frame per decision: the history then spans another time than in training (history_note).
         self.history_note = ""
         if abs(every - round(every)) > 1e-6 or round(every) < 1:
+            span = self.cfg.period / self.cfg.history_tick
             self.history_note = (f"deciding every {self.cfg.period:g} s, not a whole fraction of the "
                                  f"{self.cfg.history_tick:g} s the policy was trained on: its image history "
-                                 f"holds one frame per decision and spans {self.cfg.period / self.cfg.history_tick:.2f}x "
-                                 f"the trained time")
+                                 f"holds one frame per decision and spans {span:.2f}x the trained time")
             every = 1
         self.frames = FrameHistory.of(policy, round(every))
         self.latest: np.ndarray | None = None
