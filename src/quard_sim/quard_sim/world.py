@@ -29,15 +29,13 @@ class SharedGLRenderer(mujoco.Renderer):
     Why: each ``mujoco.Renderer`` makes its own GL context, and the first ``MjrContext``
     made in a fresh context costs ~0.5 s on the CPU's software GL (llvmpipe compiles its
     shaders per context; a second one in the same context ~0.1 s).  A new scene is a new
-    model, so the evaluator and the collector paid that for every episode (~0.7 s of a
-    ~3 s episode).  Same pixels (a test compares them with ``mujoco.Renderer``'s).
-    Built on ``mujoco.Renderer``'s own attributes (mujoco is pinned); each render binds
-    its own offscreen buffer first, since the context is shared."""
+    model, so the evaluator and the collector paid that for every episode (~0.7 s each;
+    an evaluation of 100 episodes 289 s instead of ~450, with the unused renders gone).
+    Same pixels (a test compares them with ``mujoco.Renderer``'s).  Built on
+    ``mujoco.Renderer``'s own attributes (mujoco is pinned); each render binds its own
+    offscreen buffer first, since the context is shared.  World.render checks the size."""
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000):
-        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
-            raise ValueError(f"image {height}x{width} exceeds the model's offscreen buffer "
-                             f"{model.vis.global_.offheight}x{model.vis.global_.offwidth}")
         ctx = getattr(_GL, "context", None)
         if ctx is None or _GL.pid != os.getpid():   # a forked worker makes its own (GL does not survive fork)
             from mujoco import gl_context
@@ -133,8 +131,8 @@ class World:
         self._robot_qpos = self._robot_qpos_mask()
         self._kp0 = m.actuator_gainprm[:, 0].copy()
         self._kd0 = np.zeros(m.nu)
-        # One renderer per image size, for RGB and segmentation alike: each costs ~0.45 s to
-        # create (GL context, model upload), and an evaluation episode builds a new world.
+        # One renderer per image size, for RGB and segmentation alike: each costs ~0.1-0.2 s to
+        # create (the model's upload; SharedGLRenderer), and an evaluation episode builds a new world.
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._head_opt = mujoco.MjvOption()
         self._head_opt.geomgroup[ROBOT_VISUAL_GROUP] = 0   # the head camera must not see the robot
