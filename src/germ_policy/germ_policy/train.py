@@ -465,21 +465,22 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     which start at zero, or the place token (place_token: a fresh place head, its embedding at zero
     unless place_embed_std says otherwise).  And it may have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
-    (the residual stream passes through) and the grown model decides exactly as the checkpoint."""
+    (the residual stream passes through) and the grown model decides exactly as the checkpoint.
+    And its encoder may end at another output_stride: the same weights on a finer (or coarser) map."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
     shrinkable = ("frozen_blocks", "history")
     growable = ("num_layers",)
-    spacing = ("history_stride", "history_ticks")
+    spacing = ("history_stride", "history_ticks", "output_stride")   # same weights, read differently
     added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std")   # off there, on here
     if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
-                         " (only history_stride / history_ticks, frozen_blocks and history downwards,"
+                         " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
                          " num_layers upwards, and spatial_position / ordinal_action_code / place_token switched on may differ)")
-    if any(k in diff for k in spacing):
+    if any(k in diff for k in spacing[:2]):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
     state = saved.state_dict()

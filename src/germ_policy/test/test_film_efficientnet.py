@@ -76,3 +76,27 @@ def test_token_learner_forgets_places_unless_given_a_position_code():
     assert coded.position.grad.abs().sum() > 0
     with pytest.raises(ValueError, match=r"built for a \(4, 4\) feature map"):
         coded(torch.randn(1, 16, 5, 4))
+
+
+@pytest.mark.parametrize("frozen_blocks", [15, 8])
+def test_output_stride_16_doubles_the_map_and_its_odd_places_are_the_stride_32_map(frozen_blocks):
+    """The same weights at output stride 16: an 8 x 8 map at 128 px where stride 32 gives 4 x 4,
+    whose odd places repeat the stride-32 map exactly (dilated kernels, FiLM included), so a
+    fine-tune from a stride-32 checkpoint starts from the features it knew."""
+    torch.manual_seed(0)
+    kw = dict(text_dim=8, out_dim=16, pretrained=True, frozen_blocks=frozen_blocks, freeze_bn=True)
+    coarse = FiLMEfficientNet("efficientnet-lite0", (128, 128), **kw).eval()
+    with torch.no_grad():
+        for film in coarse.films:
+            torch.nn.init.normal_(film.gamma.weight, std=0.1)
+    fine = FiLMEfficientNet("efficientnet-lite0", (128, 128), output_stride=16, **kw).eval()
+    fine.load_state_dict(coarse.state_dict())
+    frames = torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8)
+    text = torch.randn(2, 8)
+    with torch.no_grad():
+        a, b = coarse(frames, text), fine(frames, text)
+    assert a.shape[-2:] == (4, 4) and b.shape[-2:] == (8, 8)
+    torch.testing.assert_close(b[..., 1::2, 1::2], a, rtol=1e-4, atol=1e-5)
+    assert (b[..., 0::2, 0::2] - a).abs().max() > 1e-2   # the places between are new features
+    with pytest.raises(ValueError, match="output_stride must be 16 or 32"):
+        FiLMEfficientNet("efficientnet-lite0", (64, 64), output_stride=8, **kw)

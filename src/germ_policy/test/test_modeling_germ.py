@@ -183,6 +183,9 @@ def test_batched_fill_and_shared_file_match_the_per_frame_cache(tmp_path):
     torch.testing.assert_close(a, b, rtol=5e-3, atol=5e-3)
     with pytest.raises(ValueError, match="frozen features of encoder"):
         shared.frozen_cache.load(path, "efficientnet-b3|other")
+    finer = GermModel(small_config("rt1", output_stride=16))   # another map size: its own file
+    with pytest.raises(ValueError, match="frozen features of encoder"):
+        finer.frozen_cache.load(path, finer.frozen_tag())
 
 
 def test_presets_decode_terminate_first_and_the_policy_answers_in_command_order():

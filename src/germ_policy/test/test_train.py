@@ -373,7 +373,8 @@ def test_init_may_unfreeze_encoder_blocks_and_starts_from_the_same_policy(tmp_pa
 
 def test_init_may_keep_fewer_history_images(tmp_path):
     """--init CKPT --set history=H (fewer than CKPT's): the kept frames are the most recent ones,
-    with the checkpoint's position embeddings of those frames and of the action positions."""
+    with the checkpoint's position embeddings of those frames and of the action positions.
+    Other history spacings and the encoder's output stride load the same weights unchanged."""
     from germ_policy.policies.germ.modeling_germ import save_pretrained
     from germ_policy.train import init_weights
     torch.manual_seed(0)
@@ -391,7 +392,7 @@ def test_init_may_keep_fewer_history_images(tmp_path):
     with pytest.raises(SystemExit, match="frozen_blocks and history downwards"):  # more history: refused
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(
             GermModel(small_config("rt1", history=7, cache_frozen_features=False)), TrainConfig()))
-    for spacing in (dict(history_stride=3), dict(history_ticks=(14, 8, 4, 2, 1, 0))):
+    for spacing in (dict(history_stride=3), dict(history_ticks=(14, 8, 4, 2, 1, 0)), dict(output_stride=16)):
         spaced = GermModel(small_config("rt1", history=6, cache_frozen_features=False, **spacing))
         init_weights(str(tmp_path / "ckpt"), TrainingObjective(spaced, TrainConfig()))  # other spacing: same weights
         for (name, a), b in zip(spaced.state_dict().items(), src.state_dict().values()):

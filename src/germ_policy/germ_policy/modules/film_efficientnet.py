@@ -13,6 +13,12 @@ Speed option (preset ``tiny``): the stem and the first ``frozen_blocks`` blocks
 can be frozen.  Their output depends on the image only, so it is computed
 without gradients and may be cached per frame; those frozen blocks get no FiLM.
 FiLM still conditions every trainable block after them.
+
+Resolution option (``output_stride=16``): at 128 px the network ends on a 4 x 4
+map, a quarter of the image per place.  The last stride-2 block can instead run
+at stride 1 with every depthwise kernel after it dilated by 2 (DeepLab's atrous
+trick): the map doubles to 8 x 8 with the same pretrained weights, and its odd
+places compute exactly the stride-32 map (tested), the places between them new.
 """
 from __future__ import annotations
 
@@ -57,14 +63,37 @@ def build_efficientnet(variant: str, image_size: tuple[int, int], pretrained: bo
     return net
 
 
+def halve_output_stride(net) -> None:
+    """Run the last stride-2 block at stride 1 and dilate the depthwise kernels after it by 2.
+
+    "Same" padding keeps every old output at an odd place of the new map: the stride-2 kernel
+    padded (k//2 - 1, k//2) centres output i on input 2i + 1, and the dilated kernels after it
+    read only places of that parity, so the odd places repeat the old computation exactly."""
+    convs = [blk._depthwise_conv for blk in net._blocks]
+    last = max((i for i, c in enumerate(convs) if tuple(c.stride) == (2, 2)), default=None)
+    if last is None:
+        raise ValueError("this EfficientNet has no stride-2 block to undo")
+    for i, conv in enumerate(convs[last:], start=last):
+        k = conv.kernel_size[0]
+        d = 1 if i == last else 2
+        pad = (k - 1) * d
+        conv.stride, conv.dilation = (1, 1), (d, d)
+        conv.static_padding = nn.ZeroPad2d((pad // 2, pad - pad // 2, pad // 2, pad - pad // 2))
+
+
 class FiLMEfficientNet(nn.Module):
     """uint8 frames [N, H, W, 3] + text [N, T] -> feature map [N, out_dim, h, w]."""
 
     def __init__(self, variant: str, image_size: tuple[int, int], text_dim: int, out_dim: int,
-                 pretrained: bool = False, frozen_blocks: int = 0, freeze_bn: bool = False):
+                 pretrained: bool = False, frozen_blocks: int = 0, freeze_bn: bool = False,
+                 output_stride: int = 32):
         super().__init__()
         self.image_size = tuple(image_size)
         self.net = build_efficientnet(variant, self.image_size, pretrained)
+        if output_stride not in (16, 32):
+            raise ValueError(f"output_stride must be 16 or 32, got {output_stride}")
+        if output_stride == 16:
+            halve_output_stride(self.net)
         n = len(self.net._blocks)
         if not 0 <= frozen_blocks <= n:
             raise ValueError(f"frozen_blocks must be in [0, {n}], got {frozen_blocks}")

@@ -58,6 +58,9 @@ class GermConfig:
     pretrained_backbone: bool = True          # ImageNet weights (offline for Lite0 only)
     image_size: tuple[int, int] = (128, 128)  # encoder input (H, W); other sizes are resized
     frozen_blocks: int = 8                    # stem + this many MBConv blocks frozen, no FiLM
+    output_stride: int = 32                   # 32: the EfficientNet as built (4 x 4 at 128 px); 16: its last
+                                              # stride-2 stage runs at stride 1 with dilated kernels after it
+                                              # (DeepLab's atrous trick), a 2x finer map, same weights
     cache_frozen_features: bool = True        # cache the frozen blocks' output per frame (by hash)
     frozen_cache_size: int = 50_000           # frames kept in that cache (LRU)
     freeze_bn: bool = True                    # keep BatchNorm statistics (small batches, exact DDP)
@@ -109,6 +112,8 @@ class GermConfig:
         if sorted(self.action_order) != list(range(self.action_dims)):
             raise ValueError(f"action_order must be a permutation of 0..{self.action_dims - 1}, "
                              f"got {self.action_order}")
+        if self.output_stride not in (16, 32):
+            raise ValueError(f"output_stride must be 16 or 32, got {self.output_stride}")
         if not (self.place_embed_std >= 0 and math.isfinite(self.place_embed_std)):
             raise ValueError(f"place_embed_std must be a finite number >= 0, got {self.place_embed_std}")
 

@@ -172,7 +172,7 @@ class GermModel(nn.Module):
         self.config = c = config
         self.encoder = FiLMEfficientNet(c.backbone, c.image_size, c.text_dim, c.d_model,
                                         pretrained=c.pretrained_backbone, frozen_blocks=c.frozen_blocks,
-                                        freeze_bn=c.freeze_bn)
+                                        freeze_bn=c.freeze_bn, output_stride=c.output_stride)
         self.encoder.net._global_params = self.encoder.net._global_params._replace(
             drop_connect_rate=c.drop_connect_rate)
         grid = self.encoder.feature_grid(c.text_dim) if c.spatial_position else None
@@ -235,7 +235,8 @@ class GermModel(nn.Module):
     def frozen_tag(self) -> str:
         """Names the frozen encoder prefix (what a saved frozen-feature cache depends on)."""
         c = self.config
-        return f"{c.backbone}|pretrained={c.pretrained_backbone}|{c.image_size[0]}x{c.image_size[1]}|frozen={c.frozen_blocks}"
+        tag = f"{c.backbone}|pretrained={c.pretrained_backbone}|{c.image_size[0]}x{c.image_size[1]}|frozen={c.frozen_blocks}"
+        return tag if c.output_stride == 32 else f"{tag}|os={c.output_stride}"  # old cache files keep their tag
 
     def place_logits(self, tokens: torch.Tensor) -> torch.Tensor:
         """Tokens [B, F, S, d] -> logits [B, F, NUM_PLACES] of the target's place in each frame
