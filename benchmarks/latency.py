@@ -18,13 +18,13 @@ import numpy as np
 import torch
 
 
-def measure(preset: str, model: str, calls: int, warmup: int = 3) -> dict[str, dict]:
+def measure(preset: str, model: str, calls: int, warmup: int = 3, **overrides) -> dict[str, dict]:
     """The same model decoded both ways, calls interleaved (a busy moment of the shared cores
-    hits both alike) -> {"numpy": figures, "torch": figures}."""
+    hits both alike) -> {"numpy": figures, "torch": figures}.  ``overrides``: GermConfig fields."""
     from germ_policy.policies.germ.configuration_germ import GermConfig
     from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy
 
-    cfg = GermConfig.from_preset(preset, model, pretrained_backbone=False)
+    cfg = GermConfig.from_preset(preset, model, pretrained_backbone=False, **overrides)
     torch.manual_seed(0)
     net = GermModel(cfg).eval()
     policies = {"numpy": GermPolicy(net), "torch": GermPolicy(net, numpy_decode=False)}
@@ -59,14 +59,16 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     rows = []
-    for preset, model, calls, warmup in (("tiny", "germ", args.calls, 3), ("tiny", "rt1", args.calls, 3),
-                                         ("paper", "germ", args.paper_calls, 1)):
-        both = measure(preset, model, calls, warmup)
+    # "germ_os16": the encoder at output stride 16 (an 8 x 8 map at 128 px, docs/germ_model.md)
+    for preset, model, calls, warmup, over in (
+            ("tiny", "germ", args.calls, 3, {}), ("tiny", "rt1", args.calls, 3, {}),
+            ("tiny", "germ_os16", args.calls, 3, {"output_stride": 16}), ("paper", "germ", args.paper_calls, 1, {})):
+        both = measure(preset, model.removesuffix("_os16"), calls, warmup, **over)
         rows += [(preset, model, path, both[path]) for path in ("numpy", "torch")]
-    print(f"{'preset':<8} {'model':<6} {'decode':<7} {'p50 ms':>9} {'p95 ms':>9} {'rate Hz':>8} {'cpu/wall':>9}"
+    print(f"{'preset':<8} {'model':<9} {'decode':<7} {'p50 ms':>9} {'p95 ms':>9} {'rate Hz':>8} {'cpu/wall':>9}"
           "   (1 CPU thread, 12 dims, KV cache)")
     for preset, model, path, r in rows:
-        print(f"{preset:<8} {model:<6} {path:<7} {r['p50_ms']:>9.1f} {r['p95_ms']:>9.1f} {r['hz']:>8.1f}"
+        print(f"{preset:<8} {model:<9} {path:<7} {r['p50_ms']:>9.1f} {r['p95_ms']:>9.1f} {r['hz']:>8.1f}"
               f" {r['cpu_per_wall']:>9.2f}")
     out = {}
     for preset, model, path, r in rows:
@@ -74,7 +76,7 @@ def main() -> None:
         out[f"{key}_p50_ms"] = round(r["p50_ms"], 1)
         out[f"{key}_p95_ms"] = round(r["p95_ms"], 1)
         out[f"{key}_rate_hz"] = round(r["hz"], 2)
-    for preset, model in (("tiny", "germ"), ("tiny", "rt1"), ("paper", "germ")):
+    for preset, model in (("tiny", "germ"), ("tiny", "rt1"), ("tiny", "germ_os16"), ("paper", "germ")):
         key = f"{preset}_{model}"
         out[f"{key}_numpy_speedup_x"] = round(out[f"{key}_torch_decode_p50_ms"] / out[f"{key}_p50_ms"], 2)
         print(f"{preset} {model}: a decision with NumPy decoding {out[f'{key}_numpy_speedup_x']:.2f}x faster (p50)")
