@@ -472,15 +472,16 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
     shrinkable = ("frozen_blocks", "history")
     growable = ("num_layers",)
-    spacing = ("history_stride", "history_ticks", "output_stride")   # same weights, read differently
+    spacing = ("history_stride", "history_ticks")
+    resolution = ("output_stride",)   # the same weights on a finer or coarser map
     added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std")   # off there, on here
-    if any(k not in spacing and not (k in added and ours[k] and not theirs.get(k))
+    if any(k not in spacing + resolution and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
                          " num_layers upwards, and spatial_position / ordinal_action_code / place_token switched on may differ)")
-    if any(k in diff for k in spacing[:2]):
+    if any(k in diff for k in spacing):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
     state = saved.state_dict()
