@@ -228,6 +228,9 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         def on_frame(t, rgb):
             if runtime.last_image_time is not None and t <= runtime.last_image_time + 1e-6:
                 return   # this instant's frame is already in (rendered by act below)
+            if runtime.ego_motion:   # what the simulator's /odom says now
+                base = world.base_state()
+                runtime.add_odometry(base.pos[0], base.pos[1], base.rpy[2], t)
             runtime.add_frame(rgb, t)
             if writer:
                 writer.add(side_by_side(rgb, world.render("chase", (240, 320))))

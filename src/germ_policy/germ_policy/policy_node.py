@@ -1,6 +1,7 @@
 """policy_node: GeRM in the ROS graph.
 
-Subscribes /camera/image_raw, /instruction and /episode/status; publishes
+Subscribes /camera/image_raw, /instruction and /episode/status (and /odom for a
+policy that reads its own motion, GermConfig.ego_motion); publishes
 /high_level_command at a fixed rate (default 5 Hz) from the greedy
 autoregressive decode: on the first camera frame of each period as it
 arrives (``decide_on_frames``, so the command is as late as the decode and
@@ -14,11 +15,12 @@ import rclpy
 import rclpy.executors
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from low_level_ctrl import command_space as cs
-from germ_policy.policy_runtime import PolicyRuntime, RuntimeConfig
+from germ_policy.policy_runtime import PolicyRuntime, RuntimeConfig, yaw_from_quaternion
 from quard_msgs.msg import EpisodeStatus, HighLevelCommand
 
 DONE_STATES = (EpisodeStatus.SUCCESS, EpisodeStatus.FAILURE, EpisodeStatus.TIMEOUT)
@@ -61,6 +63,8 @@ class PolicyNode(Node):
         self.pub = self.create_publisher(HighLevelCommand, "/high_level_command", 10)
         self.create_subscription(Image, "/camera/image_raw", self.on_image, qos_profile_sensor_data)
         self.create_subscription(String, "/instruction", self.on_instruction, 10)
+        if self.runtime.ego_motion:   # a policy that reads its own motion (GermConfig.ego_motion)
+            self.create_subscription(Odometry, "/odom", self.on_odom, qos_profile_sensor_data)
         self.create_subscription(EpisodeStatus, "/episode/status", self.on_status, 10)
         self.create_timer(self.period, self.on_timer)
         self.get_logger().info(f"GeRM policy ready ({g('checkpoint') or 'given model'}), {g('rate_hz')} Hz")
@@ -75,6 +79,12 @@ class PolicyNode(Node):
         elif self.on_frames and self.runtime.frame_due(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9):
             self.last_frame_decision = self.now_s()
             self.publish_decision()
+
+    def on_odom(self, msg: Odometry) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        error = self.runtime.add_odometry(p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w), self.now_s())
+        if error:
+            self.get_logger().error(f"odometry refused: {error}", throttle_duration_sec=2.0)
 
     def on_instruction(self, msg: String) -> None:
         error = self.runtime.set_instruction(msg.data)

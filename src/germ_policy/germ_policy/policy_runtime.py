@@ -17,6 +17,9 @@ evaluation, so both see the robot the same way:
   the frame as it arrives, not on a free-running timer, keeps the image-to-command
   latency to the decode itself: the bags were recorded with none, and 100 ms of it cost
   the committed checkpoint 14 points in-process (`germ eval --latency-ms`);
+* a policy that reads ego-motion (``ego_motion``: the robot's odometry pose at each history
+  frame) gets the pose last given by ``add_odometry`` when each frame came; without one, or
+  with one older than ``stale_after``, it stands like with stale images;
 * a decision with ``terminate = 1`` is the policy's claim that the task is done:
   from then on it stands with terminate set until the next instruction, rather
   than walking off again while the simulator takes its verdict.
@@ -31,6 +34,7 @@ frame is repeated until the history is full, as in training.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -66,6 +70,11 @@ def decode_image(width: int, height: int, encoding: str, step: int, data: bytes,
     if size is not None and img.shape[:2] != tuple(size):
         img = cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(img)
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Heading (rad) of a ROS (x, y, z, w) orientation, as /odom carries it."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class FrameHistory:
@@ -132,6 +141,11 @@ class PolicyRuntime:
                                  f"holds one frame per decision and spans {span:.2f}x the trained time")
             every = 1
         self.frames = FrameHistory.of(policy, round(every))
+        self.ego_motion = bool(getattr(policy, "ego_motion", False))
+        self.poses = FrameHistory.of(policy, round(every))   # the odometry pose at each history frame
+        self.pose: np.ndarray | None = None                   # the newest odometry (x, y, yaw)
+        self.pose_time: float | None = None
+        self.latest_pose: np.ndarray | None = None            # the pose when the newest frame came
         self.latest: np.ndarray | None = None
         self.last_image_time: float | None = None
         self.episode_over = False
@@ -145,7 +159,8 @@ class PolicyRuntime:
             return "empty instruction ignored"
         self.instruction = text
         self.frames.clear()
-        self.latest = None
+        self.poses.clear()
+        self.latest = self.latest_pose = None
         self.last_image_time = None
         self.episode_over = False
         self.terminated = False
@@ -179,7 +194,16 @@ class PolicyRuntime:
     def add_frame(self, rgb: np.ndarray, t: float) -> None:
         """The newest camera frame; it joins the history at the next decision."""
         self.latest = rgb
+        self.latest_pose = self.pose
         self.last_image_time = t
+
+    def add_odometry(self, x: float, y: float, yaw: float, t: float) -> str | None:
+        """The robot's newest pose in the odometry frame; refused (with the reason) if not finite."""
+        pose = np.array([x, y, yaw], dtype=np.float64)
+        if not np.isfinite(pose).all():
+            return f"odometry pose {pose.tolist()} is not finite"
+        self.pose, self.pose_time = pose, t
+        return None
 
     def decide(self, t: float) -> np.ndarray:
         """The command to publish at time ``t`` (sets ``last_reason`` when standing)."""
@@ -194,9 +218,16 @@ class PolicyRuntime:
             self.last_reason = "no image yet"
         elif t - self.last_image_time > self.cfg.stale_after:
             self.last_reason = f"images stale ({t - self.last_image_time:.2f} s old)"
+        elif self.ego_motion and (self.latest_pose is None or t - self.pose_time > self.cfg.stale_after):
+            self.last_reason = "no odometry yet" if self.latest_pose is None else \
+                f"odometry stale ({t - self.pose_time:.2f} s old)"
         else:
             self.last_reason = ""
-            _, vec = self.policy.act(self.frames.push(self.latest), self.instruction)
+            frames = self.frames.push(self.latest)
+            if self.ego_motion:
+                _, vec = self.policy.act(frames, self.instruction, poses=self.poses.push(self.latest_pose))
+            else:
+                _, vec = self.policy.act(frames, self.instruction)
             vec = cs.clamp(vec)
             self.terminated = bool(vec[cs.INDEX["terminate"]] >= 0.5)
             return vec

@@ -170,6 +170,7 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes,
                           target_places=cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only,
+                          ego_motion=model_cfg.ego_motion,
                           mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only)
 
 
@@ -266,11 +267,12 @@ class TrainingObjective(nn.Module):
             self.pass_head = nn.Linear(c.history * c.tokens_per_image * c.d_model, 3)
 
     def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
-                is_demo=None, ball_pass=None):
+                is_demo=None, ball_pass=None, poses=None):
         H = self.model.config.history
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
-        logits, aux = self.model(tokens, actions)
+        state_poses, next_poses = (None, None) if poses is None else (poses[:, :H], poses[:, -H:])
+        logits, aux = self.model(self.model.add_ego_motion(tokens, state_poses), actions)
         grounding = self._grounding_loss(tokens, target_place)
         passing = self._pass_loss(tokens, ball_pass)
         weights = self._sample_weights(keyframe)
@@ -280,8 +282,9 @@ class TrainingObjective(nn.Module):
             with torch.no_grad():
                 self.target.eval()  # clean targets: no gate noise, no dropout
                 t_tokens = self.target.frame_tokens(images, text)                  # s_t and s_{t+1}
-                t_logits, _ = self.target(t_tokens[:, :H], actions)
-                next_first = self.target.first_dim_logits(t_tokens[:, -H:])      # the last H frames
+                t_logits, _ = self.target(self.target.add_ego_motion(t_tokens[:, :H], state_poses), actions)
+                next_first = self.target.first_dim_logits(                        # the last H frames
+                    self.target.add_ego_motion(t_tokens[:, -H:], next_poses))
             valid = self.model.valid_bins.to(logits.device)
             # A transition may span several ticks (the dataset's next state): discount them all.
             gamma = self.cfg.gamma ** self.model.config.transition_ticks
@@ -463,7 +466,8 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
     spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
     which start at zero, or the place token (place_token: a fresh place head, its embedding at zero
-    unless place_embed_std says otherwise).  And it may have more decoder layers (num_layers): the new blocks go on top
+    unless place_embed_std says otherwise) or ego-motion (ego_motion: its output at zero).  And it may
+    have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
     (the residual stream passes through) and the grown model decides exactly as the checkpoint.
     And its encoder may end at another output_stride: the same weights on a finer (or coarser) map."""
@@ -474,13 +478,14 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     growable = ("num_layers",)
     spacing = ("history_stride", "history_ticks")
     resolution = ("output_stride",)   # the same weights on a finer or coarser map
-    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std")   # off there, on here
+    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion")   # off there, on here
     if any(k not in spacing + resolution and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
-                         " num_layers upwards, and spatial_position / ordinal_action_code / place_token switched on may differ)")
+                         " num_layers upwards, and spatial_position / ordinal_action_code / place_token / ego_motion"
+                         " switched on may differ)")
     if any(k in diff for k in spacing):
         print(f"train: history images {list(objective.model.config.history_offsets)} ticks back instead of "
               f"{list(saved.config.history_offsets)}")
@@ -513,6 +518,10 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
             for k, v in getattr(objective.model, part).state_dict().items():
                 state[f"{part}.{k}"] = v.detach().clone()
         print(f"train: the place token added: a fresh place head, its embedding at std {ours['place_embed_std']}")
+    if "ego_motion" in diff:   # the output layer at zero: the checkpoint's policy to start with
+        for k, v in objective.model.ego_embed.state_dict().items():
+            state[f"ego_embed.{k}"] = v.detach().clone()
+        print("train: ego-motion added to the frames' tokens, its embedding's output at zero")
     if "num_layers" in diff:
         fresh = objective.model.state_dict()
         for i in range(theirs["num_layers"], ours["num_layers"]):
@@ -653,9 +662,10 @@ def train(cfg: TrainConfig) -> Path:
         images, actions, reward, done, mc = args
         places = batch["target_place"].to(device) if "target_place" in batch else None
         passes = batch["ball_pass"].to(device) if "ball_pass" in batch else None
+        poses = batch["poses"].to(device) if "poses" in batch else None
         with amp:
             loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device),
-                                batch["is_demo"].to(device), passes)
+                                batch["is_demo"].to(device), passes, poses)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)

@@ -253,3 +253,20 @@ def test_a_root_can_name_the_families_to_take_from_it(folder, tmp_path_factory):
     assert split_root(folder) == (folder, None)
     odd = tmp_path_factory.mktemp("a@b")                                      # a real name with an @
     assert split_root(odd) == (odd, None)
+
+
+def test_ego_motion_samples_carry_the_odometry_pose_of_every_window_frame(tmp_path):
+    write_episode(tmp_path, "walk", seed=1)                                   # along x at 0.5 m/s
+    write_episode(tmp_path, "spin", seed=2, spin=0.02)                        # on the spot, 1 rad/s
+    ds = EpisodeDataset(tmp_path, progress=False, ego_motion=True, mirror_families=("go_to",))
+    by_key = {(ds[i]["episode"], ds[i]["step"], ds[i]["mirrored"]): ds[i] for i in range(len(ds))}
+    walk = by_key[("walk", 3, False)]["poses"]
+    assert walk.dtype == torch.float32 and walk.shape == (7, 3)
+    # The window's steps are 0, 0, 0, 1, 2, 3 and then 4 (the next state); a step's frame is at tick 10 k.
+    np.testing.assert_allclose(walk[:, 0], [0, 0, 0, 0.1, 0.2, 0.3, 0.4], atol=1e-6)
+    np.testing.assert_allclose(walk[:, 1:], 0, atol=1e-6)
+    spin = by_key[("spin", 3, False)]["poses"]
+    np.testing.assert_allclose(spin[:, 2], [0, 0, 0, 0.2, 0.4, 0.6, 0.8], atol=1e-5)
+    mirrored = by_key[("spin", 3, True)]["poses"]
+    np.testing.assert_allclose(mirrored.numpy(), spin.numpy() * [1, -1, -1], atol=1e-6)
+    assert "poses" not in EpisodeDataset(tmp_path, progress=False)[0]        # only when asked for

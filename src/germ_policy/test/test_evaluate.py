@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from germ_policy import evaluate as ev
@@ -220,3 +221,33 @@ def test_an_ensemble_of_one_checkpoint_twice_drives_as_that_checkpoint(tmp_path)
     assert runs["twice"]["ensemble"] == [str(ckpt)]
     a, b = runs["alone"]["results"][0], runs["twice"]["results"][0]
     assert (a["status"], a["elapsed"], a["trace"]) == (b["status"], b["elapsed"], b["trace"])
+
+
+def test_an_ego_motion_policy_gets_the_simulators_pose_at_each_history_frame(tmp_path, monkeypatch):
+    import torch
+
+    from _germ_testing import never_terminates, small_config
+    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False,
+                                                                   ego_motion=True))), tmp_path / "ckpt")
+    seen = []
+    original = GermPolicy.act
+
+    def spy(self, images, instruction, poses=None):
+        seen.append(np.array(poses))
+        return original(self, images, instruction, poses=poses)
+
+    monkeypatch.setattr(GermPolicy, "act", spy)
+    ev._DRIVER.clear()
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "go_to", "seed": 3, "timeout": 1.0}) + "\n")
+    summary = ev.evaluate(ev.EvalConfig(driver="policy", checkpoint=str(ckpt), episodes_file=str(f), workers=1,
+                                        videos=0, out=tmp_path / "out"), progress=False)
+    assert summary["episodes"] == 1 and len(seen) >= 4
+    assert all(p.shape == (6, 3) and np.isfinite(p).all() for p in seen)
+    assert np.allclose(seen[0], seen[0][-1])                     # the first pose stands in for the history
+    for prev, cur in zip(seen, seen[1:]):
+        assert np.array_equal(cur[:-1], prev[1:])                # one pose per frame, shifting with it
+    assert np.abs(seen[-1][-1, :2] - seen[0][-1, :2]).max() > 1e-4   # the robot moved: odometry follows

@@ -276,3 +276,58 @@ def test_beam_search_finds_the_best_whole_action_and_width_1_is_greedy(model_nam
     assert bins.shape == (12,) and np.isfinite(command).all()
     with pytest.raises(ValueError, match="beam"):
         GermPolicy(model, beam_width=0)
+
+
+def test_relative_poses_are_each_frame_seen_from_the_last_one():
+    from germ_policy.policies.germ.modeling_germ import EGO_SCALE, relative_poses
+    # The robot walked 1 m along +y (heading +y, yaw pi/2), then turned to yaw -pi + 0.1.
+    poses = torch.tensor([[0.0, 0.0, np.pi / 2], [0.0, 1.0, np.pi / 2], [0.0, 1.0, -np.pi + 0.1]])
+    rel = relative_poses(poses) / torch.tensor(EGO_SCALE)
+    torch.testing.assert_close(rel[-1], torch.zeros(3))
+    # The start is 1 m along the world's -y from the last pose: in the body axes of a robot facing
+    # nearly -x that is nearly all to its left (+y); the yaw offset wraps into [-pi, pi).
+    c, s = np.cos(-np.pi + 0.1), np.sin(-np.pi + 0.1)
+    torch.testing.assert_close(rel[0, :2], torch.tensor([c * 0 + s * -1.0, -s * 0 + c * -1.0], dtype=torch.float32))
+    assert rel[0, 2].item() == pytest.approx(np.pi / 2 - (-np.pi + 0.1) - 2 * np.pi, abs=1e-5)
+    assert rel[1, 2].item() == pytest.approx(rel[0, 2].item()) and -np.pi <= rel[0, 2].item() < np.pi
+    # The same walk anywhere else and facing anywhere else gives the same relative poses.
+    moved = poses.clone()
+    moved[:, 2] += 0.7
+    rot = torch.tensor([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]], dtype=torch.float32)
+    moved[:, :2] = poses[:, :2] @ rot.T + torch.tensor([3.0, -2.0])
+    torch.testing.assert_close(relative_poses(moved), relative_poses(poses), atol=1e-5, rtol=0)
+
+
+def test_ego_motion_starts_as_the_model_without_it_and_then_reads_the_poses():
+    torch.manual_seed(0)
+    plain = GermModel(small_config("germ")).eval()
+    ego = GermModel(small_config("germ", ego_motion=True)).eval()
+    missing, unexpected = ego.load_state_dict(plain.state_dict(), strict=False)
+    assert unexpected == [] and all(k.startswith("ego_embed.") for k in missing) and missing
+    images, text, actions = random_batch(ego.config, frames=6)
+    tokens = plain.frame_tokens(images, text)
+    poses = torch.randn(tokens.shape[0], 6, 3)
+    assert plain.add_ego_motion(tokens, None) is tokens          # a model of images and language
+    with torch.no_grad():
+        torch.testing.assert_close(ego(ego.add_ego_motion(tokens, poses), actions)[0], plain(tokens, actions)[0])
+        ego.ego_embed[2].weight.normal_()                        # as training moves it
+        a = ego(ego.add_ego_motion(tokens, poses), actions)[0]
+        b = ego(ego.add_ego_motion(tokens, poses.flip(1)), actions)[0]
+    assert (a - b).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="poses"):
+        ego.add_ego_motion(tokens, None)
+    with pytest.raises(ValueError, match="poses"):
+        ego.add_ego_motion(tokens, poses[:, :5])
+
+
+def test_an_ego_motion_policy_needs_finite_poses():
+    torch.manual_seed(0)
+    policy = GermPolicy(GermModel(small_config("germ", ego_motion=True)), text_encoder=_FixedText())
+    assert policy.ego_motion
+    frames = np.random.default_rng(0).integers(0, 256, (6, 40, 50, 3), dtype=np.uint8)
+    poses = np.zeros((6, 3))
+    bins, vec = policy.act(frames, "Stop the red ball.", poses=poses)
+    assert bins.shape == (12,)
+    for bad in (None, np.zeros((5, 3)), np.full((6, 3), np.nan)):
+        with pytest.raises(ValueError, match="poses"):
+            policy.act(frames, "Stop the red ball.", poses=bad)

@@ -17,6 +17,7 @@ rclpy = pytest.importorskip("rclpy")
 import rclpy.executors  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -44,6 +45,7 @@ class Feeder(Node):
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.image_pub = self.create_publisher(Image, "/camera/image_raw", qos_profile_sensor_data)
         self.instr_pub = self.create_publisher(String, "/instruction", 10)
+        self.odom_pub = self.create_publisher(Odometry, "/odom", qos_profile_sensor_data)
         self.cmds: list[tuple[float, np.ndarray]] = []
         self.stamps: list[float] = []   # of the commands: the node's sim time when it decided
         self.frame_times: list[float] = []
@@ -65,15 +67,20 @@ class Feeder(Node):
         self.image_pub.publish(msg)
 
 
-def run_sim_time(feeder, executor, seconds, images=True, bad=None, rtf=1.0, gaps=None):
+def run_sim_time(feeder, executor, seconds, images=True, bad=None, rtf=1.0, gaps=None, odom=False):
     """Advance the fake clock in 10 ms steps; camera at 10 Hz unless images=False, or after
-    ``gaps`` steps (cycled) between frames: an irregular camera."""
+    ``gaps`` steps (cycled) between frames: an irregular camera; with ``odom``, /odom at every
+    step (the robot walking along x at 0.5 m/s)."""
     steps = int(round(seconds / 0.01))
     gaps = itertools.cycle(gaps) if gaps else None
     next_frame = 0
     for i in range(steps):
         feeder.t = round(feeder.t + 0.01, 4)
         feeder.clock_pub.publish(Clock(clock=rclpy.time.Time(seconds=feeder.t).to_msg()))
+        if odom:
+            msg = Odometry()
+            msg.pose.pose.position.x, msg.pose.pose.orientation.w = 0.5 * feeder.t, 1.0
+            feeder.odom_pub.publish(msg)
         if gaps and i == next_frame:
             next_frame += next(gaps)
             feeder.frame_times.append(feeder.t)
@@ -150,3 +157,49 @@ def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoi
         feeder.destroy_node()
         rclpy.try_shutdown(context=ctx)
     assert "camera frame refused" in out and "truncated" in out
+
+
+def test_an_ego_motion_policy_node_acts_only_on_fresh_odometry(tmp_path, monkeypatch):
+    """A checkpoint with ego_motion subscribes /odom: without odometry, or with odometry gone
+    stale, it stands while images keep coming; with both it acts."""
+    import torch
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False,
+                                                                   ego_motion=True))), tmp_path / "ego_germ")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(100, 199)))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    feeder = Feeder(ctx)
+    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    executor.add_node(feeder)
+    proc = subprocess.Popen([sys.executable, policy_node_module.__file__, "--ros-args",
+                             "-p", "use_sim_time:=true", "-p", f"checkpoint:={ckpt}", "-p", "stale_after:=1.0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 120
+        while time.monotonic() < end and (feeder.instr_pub.get_subscription_count() == 0
+                                          or feeder.odom_pub.get_subscription_count() == 0):
+            run_sim_time(feeder, executor, 0.1, images=False, rtf=10)
+            assert proc.poll() is None, proc.stdout.read()
+        time.sleep(1.0)
+        feeder.instr_pub.publish(String(data="Stop the red ball quickly with a trotting gait."))
+        run_sim_time(feeder, executor, 2.0)                       # images, no odometry
+        assert feeder.cmds and all(is_stand(v) for _, v in feeder.cmds[-5:]), "acted without odometry"
+        feeder.cmds.clear()
+        run_sim_time(feeder, executor, 3.0, odom=True)
+        acting = [v for t, v in feeder.cmds if t > feeder.t - 1.5]
+        assert acting and not any(is_stand(v) for v in acting), "did not act on images and odometry"
+        feeder.cmds.clear()
+        run_sim_time(feeder, executor, 2.5)                       # odometry stops, images go on
+        late = [v for t, v in feeder.cmds if t > feeder.t - 1.0]
+        assert late and all(is_stand(v) for v in late), "robot not stopped on stale odometry"
+    finally:
+        proc.terminate()
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out = ""
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -198,3 +198,61 @@ def test_terminate_is_a_claim_it_stands_until_the_next_instruction():
     rt.set_instruction("b")
     rt.add_frame(frame(3), 0.4)
     assert rt.decide(0.4)[0] > 0 and rt.decide(0.4)[cs.INDEX["terminate"]] == 0.0
+
+
+class EgoPolicy(RecordingPolicy):
+    """Test double of a policy that reads its own motion (GermConfig.ego_motion)."""
+    ego_motion = True
+
+    def act(self, images, instruction, poses=None):
+        self.calls.append((images.copy(), instruction, None if poses is None else poses.copy()))
+        return np.zeros(12, np.int64), self.vec
+
+
+def test_an_ego_motion_policy_gets_the_pose_of_each_history_frame():
+    pol = EgoPolicy()
+    rt = PolicyRuntime(pol, RuntimeConfig(stale_after=1.0, image_size=(8, 8)))
+    rt.set_instruction("Stop the red ball.")
+    rt.add_frame(frame(1), 0.0)
+    assert np.allclose(rt.decide(0.0), cs.stand()) and rt.last_reason == "no odometry yet"
+    for tick in range(1, 4):
+        rt.add_odometry(float(tick), -float(tick), 0.1 * tick, 0.2 * tick)
+        rt.add_odometry(99.0, 99.0, 0.0, 0.2 * tick + 0.01)   # after the frame: not its pose
+        rt.add_frame(frame(tick), 0.2 * tick + 0.01)
+        rt.add_odometry(float(tick) + 0.5, 0.0, 0.0, 0.2 * tick + 0.02)
+        rt.decide(0.2 * tick + 0.02)
+    images, _, poses = pol.calls[-1]
+    assert [int(im[0, 0, 0]) for im in images] == [1, 2, 3]
+    assert np.allclose(poses, [[99, 99, 0]] * 3), "each frame keeps the pose that was newest when it came"
+    rt.set_instruction("again")
+    rt.add_odometry(1.0, 2.0, 0.3, 1.0)
+    rt.add_frame(frame(5), 1.0)
+    rt.decide(1.0)
+    assert np.allclose(pol.calls[-1][2], [[1.0, 2.0, 0.3]] * 3), "a new instruction starts the poses afresh"
+
+
+def test_stale_or_non_finite_odometry_makes_an_ego_motion_policy_stand():
+    pol = EgoPolicy()
+    rt = PolicyRuntime(pol, RuntimeConfig(stale_after=1.0, image_size=(8, 8)))
+    rt.set_instruction("a")
+    assert "not finite" in rt.add_odometry(float("nan"), 0.0, 0.0, 0.0)
+    rt.add_odometry(0.0, 0.0, 0.0, 0.0)
+    rt.add_frame(frame(1), 1.4)
+    assert np.allclose(rt.decide(1.5), cs.stand()) and rt.last_reason.startswith("odometry stale")
+    rt.add_odometry(0.0, 0.0, 0.0, 1.5)
+    rt.add_frame(frame(2), 1.5)
+    assert rt.decide(1.5)[0] == pytest.approx(0.8) and len(pol.calls) == 1
+
+
+def test_a_policy_of_images_and_language_is_not_given_poses():
+    pol = RecordingPolicy()      # its act takes no poses: calling it with some would raise
+    rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
+    rt.set_instruction("a")
+    rt.add_frame(frame(1), 0.0)
+    assert rt.decide(0.0)[0] == pytest.approx(0.8) and not rt.ego_motion
+
+
+def test_yaw_from_a_ros_quaternion():
+    from germ_policy.policy_runtime import yaw_from_quaternion
+    for yaw in (-2.5, -0.3, 0.0, 1.0, 3.0):
+        assert yaw_from_quaternion(0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)) == pytest.approx(yaw)

@@ -600,3 +600,37 @@ def test_the_place_token_starts_as_the_checkpoint_and_feeds_the_named_place_to_t
     assert big.place_embed.weight.std().item() == pytest.approx(0.5, rel=0.2)   # a start at token scale
     with pytest.raises(ValueError, match="place_embed_std"):
         small_config("germ", place_token=True, place_embed_std=float("nan"))
+
+
+def test_init_may_add_ego_motion_and_its_poses_reach_both_states_of_the_target(tmp_path):
+    """--init CKPT --set ego_motion=true: the checkpoint's Q-values to start with (the embedding's
+    output at zero), then the embedding learns; the TD target reads the next state's own poses."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config("germ", cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("germ", ego_motion=True, cache_frozen_features=False))
+    objective = TrainingObjective(dst, TrainConfig())
+    init_weights(str(tmp_path / "ckpt"), objective)
+    images, text, actions = random_batch(dst.config, frames=7)
+    poses = torch.randn(images.shape[0], 7, 3)
+    with torch.no_grad():
+        tokens = src.frame_tokens(images[:, :6], text)
+        dst.eval()
+        torch.testing.assert_close(dst(dst.add_ego_motion(tokens, poses[:, :6]), actions)[0], src(tokens, actions)[0])
+    dst.train()
+    zeros = torch.zeros(images.shape[0])
+    loss, _ = objective(images, text, actions, zeros, zeros, zeros, poses=poses)
+    loss.backward()
+    assert dst.ego_embed[2].weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="poses"):
+        objective(images, text, actions, zeros, zeros, zeros)
+    with torch.no_grad():   # the target network: moving only the next state's last frame changes the loss
+        objective.target.ego_embed[2].weight.normal_()
+        dst.eval()
+        later = poses.clone()
+        later[:, -1] += 0.5
+        a = objective(images, text, actions, zeros, zeros, zeros, poses=poses)[0]
+        b = objective(images, text, actions, zeros, zeros, zeros, poses=later)[0]
+    assert not torch.isclose(a, b)

@@ -29,6 +29,8 @@ skipped; they never stop a training run.
                 each state frame, or -1 (data/grounding_labels.py)
     ball_pass   int64 (with ``target_places=True``): where the stop ball will pass the robot seen
                 from the current frame, 1 left / 2 through / 3 right, or -1 (``ball_pass_sides``)
+    poses       float32 [len(images), 3] (with ``ego_motion=True``): the robot's odometry pose
+                (x, y, yaw) at each of the images, the state's and the next state's
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
                 did the opposite) and does not terminate: where the search for the target
                 ends, the one step a policy that copies its own past motion gets wrong
@@ -101,6 +103,7 @@ class DataConfig:
     sources: tuple[str, ...] | None = None   # keep only these sources (demo / auto / eval)
     expert_labels: bool = True       # bags with /expert_command: learn those labels, as demos
     target_places: bool = False      # add the grounding labels (reads /odom, regenerates the scene)
+    ego_motion: bool = False         # add the robot's odometry pose at every window frame (reads /odom)
     mirror_families: tuple[str, ...] = ()  # also read these families' episodes mirrored (data/mirror.py)
     mirror_in_view_only: bool = False  # ... only where the target is in view (needs target_places); a
                                        # mirrored draw with it out of view is served as recorded
@@ -306,6 +309,7 @@ class _Decoded:
     places: np.ndarray | None = None  # [T] int64 grounding labels of the step frames
     passes: np.ndarray | None = None  # [T] int64 stop-ball pass sides of the step frames
     mirrored_actions: np.ndarray | None = None  # [T, 12] bins of the mirrored commands
+    poses: np.ndarray | None = None   # [T, 3] float32 odometry x, y, yaw at the step frames
 
 
 class EpisodeDataset(Dataset):
@@ -396,7 +400,7 @@ class EpisodeDataset(Dataset):
             return self._cache[ep]
         entry = self.episodes[ep]
         with EpisodeBagReader(entry.path) as r:
-            steps = r.read_steps(odom=self.cfg.target_places)
+            steps = r.read_steps(odom=self.cfg.target_places or self.cfg.ego_motion)
         if len(steps.commands) != entry.steps:
             raise BagError(f"{entry.name}: has {len(steps.commands)} steps, the index says {entry.steps}")
         per_step = steps.frame_index_per_step()
@@ -408,6 +412,12 @@ class EpisodeDataset(Dataset):
                                                     steps.odom_t, steps.odom_pose, steps.start_t)
             passes = grounding_labels.ball_pass_sides(m.family, m.seed, m.instruction, steps.frame_t[per_step],
                                                       steps.odom_t, steps.odom_pose, steps.start_t)
+        poses = None
+        if self.cfg.ego_motion:
+            if len(steps.odom_t) == 0:
+                raise BagError(f"{entry.name}: no /odom messages, and ego_motion needs the robot's poses")
+            xy, yaw = grounding_labels.poses_at(steps.frame_t[per_step], steps.odom_t, steps.odom_pose)
+            poses = np.concatenate([xy, yaw[:, None]], axis=1).astype(np.float32)
         if self.cfg.image_size is not None and frames.shape[1:3] != (self.cfg.image_size,) * 2:
             import cv2  # only needed when resizing
             s = self.cfg.image_size
@@ -423,7 +433,7 @@ class EpisodeDataset(Dataset):
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
                        mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
                        keyframe=keyframes(commands), places=places, passes=passes,
-                       mirrored_actions=mirrored)
+                       mirrored_actions=mirrored, poses=poses)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -468,6 +478,9 @@ class EpisodeDataset(Dataset):
             "step": t,
             "mirrored": mirrored,
         }
+        if dec.poses is not None:   # every window frame's: the state's and the next state's
+            poses = dec.poses[window]
+            sample["poses"] = torch.from_numpy(poses * np.float32([1, -1, -1]) if mirrored else poses.copy())
         if dec.places is not None:
             places = dec.places[window[:self.cfg.history]]
             sample["target_place"] = torch.from_numpy(mirror.mirror_places(places) if mirrored else places.copy())

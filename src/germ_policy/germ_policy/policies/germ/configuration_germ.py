@@ -96,6 +96,10 @@ class GermConfig:
                                               # an input of the decoder's own
     place_embed_std: float = 0.0              # its embedding's initial std: 0 = a fine-tune starts at
                                               # the checkpoint's policy; the tokens' own is ~1
+    ego_motion: bool = False                  # add to each history frame's tokens the robot's pose then,
+                                              # seen from the current one (odometry): what the frames
+                                              # alone cannot tell apart, the robot stepping or the ball
+                                              # rolling aside (not in the paper: images and language)
 
     def __post_init__(self):
         if self.model not in MODELS:

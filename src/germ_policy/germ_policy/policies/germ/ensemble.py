@@ -43,6 +43,8 @@ class EnsemblePolicy:
                 raise ValueError("ensemble members must share the objective (Q-learning or imitation), the "
                                  "action dims and their order, the bins, the image history and the image size")
         for m in members:
+            if m.ego_motion:
+                raise ValueError("ensemble members read images and language only (an ego_motion model is not one)")
             if m.numpy_decoder is None:
                 raise ValueError("ensemble members decode greedily in NumPy (CPU, no beams or smoothing)")
         self.members = members

@@ -129,6 +129,22 @@ class FrozenFeatureCache:
         return torch.stack(out).to(device=frames.device, dtype=torch.float32)
 
 
+EGO_HIDDEN = 64
+EGO_SCALE = (2.0, 2.0, 1.0)   # m, m, rad -> O(1): a second's walk spans ~0.5 m and ~1 rad
+
+
+def relative_poses(poses: torch.Tensor) -> torch.Tensor:
+    """Poses [..., F, 3] (x, y, yaw in the odometry frame) -> each frame's pose seen from the
+    last one [..., F, 3]: its position in the last frame's body axes and its yaw offset
+    (wrapped to [-pi, pi)), scaled by ``EGO_SCALE``.  The last frame's is zero."""
+    now = poses[..., -1:, :]
+    dx, dy = poses[..., 0] - now[..., 0], poses[..., 1] - now[..., 1]
+    c, s = torch.cos(now[..., 2]), torch.sin(now[..., 2])
+    dyaw = torch.remainder(poses[..., 2] - now[..., 2] + torch.pi, 2 * torch.pi) - torch.pi
+    rel = torch.stack([c * dx + s * dy, -s * dx + c * dy, dyaw], dim=-1)
+    return rel * torch.tensor(EGO_SCALE, dtype=rel.dtype, device=rel.device)
+
+
 ORDINAL_FREQS = 16   # sin / cos of pi * k * v, k = 1..16: the finest spans 1/8 of a dim's range
 
 
@@ -199,6 +215,14 @@ class GermModel(nn.Module):
             else:
                 nn.init.zeros_(self.place_embed.weight)
             nn.init.zeros_(self.place_embed.bias)
+        # Ego-motion: an MLP of each frame's pose relative to the current one, added to that
+        # frame's tokens.  Its output layer starts at zero, so a fine-tune begins at the
+        # checkpoint's policy.
+        self.ego_embed = nn.Sequential(nn.Linear(3, EGO_HIDDEN), nn.GELU(), nn.Linear(EGO_HIDDEN, c.d_model)) \
+            if c.ego_motion else None
+        if self.ego_embed is not None:
+            nn.init.zeros_(self.ego_embed[2].weight)
+            nn.init.zeros_(self.ego_embed[2].bias)
         self.num_prefix = c.history * c.tokens_per_image
         self.pos_embed = nn.Parameter(torch.zeros(self.num_prefix + c.action_dims, c.d_model))
         self.decoder = Decoder(c.d_model, c.num_layers, c.num_heads, c.use_moe, c.expert_hidden,
@@ -231,6 +255,17 @@ class GermModel(nn.Module):
             feats = self.encoder.frozen_features(flat)
         fmap = self.encoder.forward_from_frozen(feats, text.repeat_interleave(F, dim=0))
         return self.token_learner(fmap).view(B, F, self.config.tokens_per_image, self.config.d_model)
+
+    def add_ego_motion(self, tokens: torch.Tensor, poses: torch.Tensor | None) -> torch.Tensor:
+        """Tokens [B, F, S, d] of one state's frames + the robot's odometry poses then [B, F, 3]
+        (x, y, yaw) -> the tokens with each frame's pose relative to the last frame added
+        (``ego_motion`` models; the others return the tokens unchanged)."""
+        if self.ego_embed is None:
+            return tokens
+        if poses is None or poses.shape != tokens.shape[:2] + (3,):
+            raise ValueError(f"an ego_motion model needs poses [B, F, 3] with its frames' tokens "
+                             f"{tuple(tokens.shape[:2])}, got {None if poses is None else tuple(poses.shape)}")
+        return tokens + self.ego_embed(relative_poses(poses.to(tokens.dtype)))[:, :, None, :]
 
     def frozen_tag(self) -> str:
         """Names the frozen encoder prefix (what a saved frozen-feature cache depends on)."""
@@ -496,6 +531,11 @@ class GermPolicy:
         """Ticks back of each history image, oldest first (policy_runtime.FrameHistory)."""
         return self.model.config.history_offsets
 
+    @property
+    def ego_motion(self) -> bool:
+        """Does ``act`` need the robot's odometry pose at each history frame?"""
+        return self.model.config.ego_motion
+
     def reset(self) -> None:
         self._tokens.clear()
 
@@ -508,12 +548,21 @@ class GermPolicy:
         h, w = self.model.config.image_size
         frames = torch.zeros(1, self.history, h, w, 3, dtype=torch.uint8, device=self.device)
         text = torch.zeros(1, self.model.config.text_dim, device=self.device)
-        self.model.greedy_decode(self.model.frame_tokens(frames, text))
+        poses = torch.zeros(1, self.history, 3, device=self.device)
+        self.model.greedy_decode(self.model.add_ego_motion(self.model.frame_tokens(frames, text), poses))
 
     @torch.no_grad()
-    def act(self, images, instruction: str) -> tuple[np.ndarray, np.ndarray]:
-        """images uint8 [history, H, W, 3] (oldest first) + instruction -> (bins int64 [12], command [12])."""
+    def act(self, images, instruction: str, poses=None) -> tuple[np.ndarray, np.ndarray]:
+        """images uint8 [history, H, W, 3] (oldest first) + instruction -> (bins int64 [12], command [12]).
+        An ``ego_motion`` model also takes the robot's odometry pose at each image, [history, 3]
+        (x, y, yaw); other models ignore ``poses``."""
         tokens = self.tokens(images, instruction)
+        if self.ego_motion:
+            p = torch.as_tensor(np.asarray(poses if poses is not None else np.full((0,), np.nan)), dtype=torch.float32)
+            if p.shape != (self.history, 3) or not torch.isfinite(p).all():
+                raise ValueError(f"this policy needs the robot's finite poses [{self.history}, 3] (x, y, yaw) "
+                                 f"at its images, got {tuple(p.shape) if poses is not None else None}")
+            tokens = self.model.add_ego_motion(tokens, p[None].to(self.device))
         if self.numpy_decoder is not None:
             bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
         elif self.beam_width > 1:
