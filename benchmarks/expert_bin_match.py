@@ -36,7 +36,7 @@ def heldout_dataset(a, policy: GermPolicy):
     if a.heldout:
         from germ_policy.data.dataset import EpisodeDataset
         return EpisodeDataset(a.heldout, history=policy.history, history_stride=policy.history_stride,
-                              history_ticks=policy.model.config.history_ticks)
+                              history_ticks=policy.model.config.history_ticks, ego_motion=policy.ego_motion)
     from germ_policy.synthetic_dataset import SyntheticEpisodeDataset
     return SyntheticEpisodeDataset(a.heldout_episodes, seed=1000, image_size=(128, 128), history=policy.history,
                                    history_stride=policy.history_stride,
@@ -60,7 +60,8 @@ def evaluate(run: Path, a, text_encoder) -> dict:
     T, W, VY = cs.INDEX["terminate"], cs.INDEX["wz"], cs.INDEX["vy"]
     for i in tqdm(np.flatnonzero(demo), desc=f"eval {run.name}", leave=False):
         item = ds[int(i)]
-        bins, vec = policy.act(item["images"][:policy.history].numpy(), item["instruction"])
+        poses = item["poses"][:policy.history].numpy() if "poses" in item else None
+        bins, vec = policy.act(item["images"][:policy.history].numpy(), item["instruction"], poses=poses)
         expert = item["actions"].numpy()
         hits += np.abs(bins - expert) <= 2
         n += 1

@@ -55,7 +55,7 @@ def scores(run: str, data: list[str], text_encoder) -> tuple[dict, dict]:
     policy = GermPolicy.load(run, text_encoder=text_encoder)
     model = policy.model.eval()
     ds = EpisodeDataset(data, history=policy.history, history_stride=policy.history_stride,
-                        history_ticks=model.config.history_ticks)
+                        history_ticks=model.config.history_ticks, ego_motion=model.config.ego_motion)
     order = list(model.config.action_order)
     values = {cs.INDEX[f]: bin_values(cs.INDEX[f]) for f in ("wz", "vy")}
     rows = {case: [] for case, _, _ in CASES}
@@ -68,6 +68,8 @@ def scores(run: str, data: list[str], text_encoder) -> tuple[dict, dict]:
             continue
         with torch.no_grad():
             tokens = model.frame_tokens(item["images"][None, :policy.history], text_encoder.encode([item["instruction"]]))
+            if "poses" in item:
+                tokens = model.add_ego_motion(tokens, item["poses"][None, :policy.history])
             logits, _ = model(tokens, model.to_decode_order(item["actions"][None].long()))
         for case, d, side in cases:
             lg = logits[0, order.index(d)]

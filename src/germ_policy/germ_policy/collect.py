@@ -235,9 +235,14 @@ class PolicyDriver:
         self.policy.reset()
         self.instruction = scene.instruction
         self.frames = FrameHistory.of(self.policy)
+        self.poses = FrameHistory.of(self.policy)   # for a policy that reads its own motion
 
     def act(self, state, frame: np.ndarray) -> np.ndarray:
-        _, cmd = self.policy.act(self.frames.push(frame), self.instruction)
+        if self.policy.ego_motion:   # the true pose is what the simulator's /odom says
+            poses = self.poses.push(np.array([*state.base_xy, state.yaw]))
+            _, cmd = self.policy.act(self.frames.push(frame), self.instruction, poses=poses)
+        else:
+            _, cmd = self.policy.act(self.frames.push(frame), self.instruction)
         return cmd
 
 

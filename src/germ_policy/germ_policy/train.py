@@ -149,6 +149,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
         if cfg.balance_families or cfg.mirror:
             raise SystemExit("train: --balance-families and --mirror need episode bags (the synthetic toy data "
                              "has no families)")
+        if model_cfg.ego_motion:
+            raise SystemExit("train: ego_motion needs episode bags (their /odom); the synthetic toy data has none")
         from .synthetic_dataset import SyntheticEpisodeDataset
         return SyntheticEpisodeDataset(cfg.synthetic_episodes, seed=cfg.seed, history=model_cfg.history,
                                        gamma=cfg.gamma, image_size=model_cfg.image_size,

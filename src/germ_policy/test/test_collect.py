@@ -152,8 +152,10 @@ def test_sigkill_of_a_worker_leaves_no_finished_looking_episode(tmp_path):
     assert all(e.ok for e in entries if ".partial" not in e.path)
 
 
-def test_policy_driver_labels_episodes_auto_with_its_checkpoint(tmp_path):
-    """--policy CKPT: a (random, tiny) GeRM checkpoint drives; its commands are decoded action tokens."""
+@pytest.mark.parametrize("ego_motion", [False, True])
+def test_policy_driver_labels_episodes_auto_with_its_checkpoint(tmp_path, ego_motion):
+    """--policy CKPT: a (random, tiny) GeRM checkpoint drives; its commands are decoded action tokens.
+    A checkpoint that reads its own motion gets the robot's poses."""
     import torch
 
     from germ_policy import action_tokenizer
@@ -161,7 +163,8 @@ def test_policy_driver_labels_episodes_auto_with_its_checkpoint(tmp_path):
     from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
 
     torch.manual_seed(0)
-    ckpt = save_pretrained(GermModel(GermConfig.from_preset("tiny", pretrained_backbone=False)), tmp_path / "ckpt")
+    ckpt = save_pretrained(GermModel(GermConfig.from_preset("tiny", pretrained_backbone=False, ego_motion=ego_motion)),
+                           tmp_path / "ckpt")
     cfg = CollectConfig(families=("distinguish",), episodes=1, seed=2, driver="policy", policy=str(ckpt),
                         out=tmp_path / "bags", image_size=64, max_seconds=0.6, workers=1)
     (res,) = collect(cfg, progress=False)

@@ -197,9 +197,8 @@ def test_an_ego_motion_policy_node_acts_only_on_fresh_odometry(tmp_path, monkeyp
     finally:
         proc.terminate()
         try:
-            out, _ = proc.communicate(timeout=10)
+            proc.communicate(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
-            out = ""
         feeder.destroy_node()
         rclpy.try_shutdown(context=ctx)
