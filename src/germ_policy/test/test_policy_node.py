@@ -9,6 +9,7 @@ import random
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -99,7 +100,10 @@ def is_stand(vec) -> bool:
     return np.allclose(vec, cs.stand(), atol=1e-5)
 
 
-def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoint, monkeypatch):
+@contextmanager
+def policy_node_process(checkpoint, monkeypatch, wait_for_odom=False):
+    """policy_node as a process beside a Feeder on a localhost-only domain of its own, once it
+    listens; yields (feeder, executor, proc, log), ``log`` getting the node's output when it stops."""
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(100, 199)))
     ctx = rclpy.Context()
@@ -110,12 +114,27 @@ def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoi
     proc = subprocess.Popen([sys.executable, policy_node_module.__file__, "--ros-args",
                              "-p", "use_sim_time:=true", "-p", f"checkpoint:={checkpoint}",
                              "-p", "stale_after:=1.0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = []
     try:
         end = time.monotonic() + 120   # model + sentence encoder load
-        while time.monotonic() < end and feeder.instr_pub.get_subscription_count() == 0:
+        pubs = [feeder.instr_pub] + ([feeder.odom_pub] if wait_for_odom else [])
+        while time.monotonic() < end and any(p.get_subscription_count() == 0 for p in pubs):
             run_sim_time(feeder, executor, 0.1, images=False, rtf=10)
             assert proc.poll() is None, proc.stdout.read()
         time.sleep(1.0)
+        yield feeder, executor, proc, log
+    finally:
+        proc.terminate()
+        try:
+            log.append(proc.communicate(timeout=10)[0])
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoint, monkeypatch):
+    with policy_node_process(checkpoint, monkeypatch) as (feeder, executor, proc, log):
         feeder.instr_pub.publish(String(data="Go to the red cube quickly with a trotting gait."))
         t_instr = feeder.t
         run_sim_time(feeder, executor, 4.0)
@@ -147,16 +166,7 @@ def test_policy_node_stands_on_stale_images_and_survives_malformed_ones(checkpoi
             run_sim_time(feeder, executor, 0.1, images=False)
             feeder.image(np.full((48, 80, 3), 120, np.uint8))
         assert not is_stand(feeder.cmds[-1][1]) and proc.poll() is None
-    finally:
-        proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out = ""
-        feeder.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    assert "camera frame refused" in out and "truncated" in out
+    assert "camera frame refused" in "".join(log) and "truncated" in "".join(log)
 
 
 def test_an_ego_motion_policy_node_acts_only_on_fresh_odometry(tmp_path, monkeypatch):
@@ -166,23 +176,7 @@ def test_an_ego_motion_policy_node_acts_only_on_fresh_odometry(tmp_path, monkeyp
     torch.manual_seed(0)
     ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False,
                                                                    ego_motion=True))), tmp_path / "ego_germ")
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(100, 199)))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    feeder = Feeder(ctx)
-    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    executor.add_node(feeder)
-    proc = subprocess.Popen([sys.executable, policy_node_module.__file__, "--ros-args",
-                             "-p", "use_sim_time:=true", "-p", f"checkpoint:={ckpt}", "-p", "stale_after:=1.0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        end = time.monotonic() + 120
-        while time.monotonic() < end and (feeder.instr_pub.get_subscription_count() == 0
-                                          or feeder.odom_pub.get_subscription_count() == 0):
-            run_sim_time(feeder, executor, 0.1, images=False, rtf=10)
-            assert proc.poll() is None, proc.stdout.read()
-        time.sleep(1.0)
+    with policy_node_process(ckpt, monkeypatch, wait_for_odom=True) as (feeder, executor, proc, _):
         feeder.instr_pub.publish(String(data="Stop the red ball quickly with a trotting gait."))
         run_sim_time(feeder, executor, 2.0)                       # images, no odometry
         assert feeder.cmds and all(is_stand(v) for _, v in feeder.cmds[-5:]), "acted without odometry"
@@ -194,11 +188,3 @@ def test_an_ego_motion_policy_node_acts_only_on_fresh_odometry(tmp_path, monkeyp
         run_sim_time(feeder, executor, 2.5)                       # odometry stops, images go on
         late = [v for t, v in feeder.cmds if t > feeder.t - 1.0]
         assert late and all(is_stand(v) for v in late), "robot not stopped on stale odometry"
-    finally:
-        proc.terminate()
-        try:
-            proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        feeder.destroy_node()
-        rclpy.try_shutdown(context=ctx)
