@@ -75,3 +75,6 @@ def test_members_must_decide_alike(text_encoder):
         EnsemblePolicy([germ, GermPolicy(_model("germ", 1), text_encoder, numpy_decode=False)])
     with pytest.raises(ValueError, match="at least one"):
         EnsemblePolicy([])
+    ego = GermPolicy(GermModel(small_config("germ", ego_motion=True)).eval(), text_encoder)
+    with pytest.raises(ValueError, match="ego_motion"):   # its act needs poses the ensemble does not pass
+        EnsemblePolicy([germ, ego])
