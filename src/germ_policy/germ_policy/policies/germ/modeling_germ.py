@@ -558,10 +558,10 @@ class GermPolicy:
         (x, y, yaw); other models ignore ``poses``."""
         tokens = self.tokens(images, instruction)
         if self.ego_motion:
-            p = torch.as_tensor(np.asarray(poses if poses is not None else np.full((0,), np.nan)), dtype=torch.float32)
-            if p.shape != (self.history, 3) or not torch.isfinite(p).all():
+            p = None if poses is None else torch.as_tensor(np.asarray(poses), dtype=torch.float32)
+            if p is None or p.shape != (self.history, 3) or not torch.isfinite(p).all():
                 raise ValueError(f"this policy needs the robot's finite poses [{self.history}, 3] (x, y, yaw) "
-                                 f"at its images, got {tuple(p.shape) if poses is not None else None}")
+                                 f"at its images, got {None if p is None else tuple(p.shape)}")
             tokens = self.model.add_ego_motion(tokens, p[None].to(self.device))
         if self.numpy_decoder is not None:
             bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
