@@ -73,6 +73,8 @@ def main() -> None:
                     help="ExpertConfig.watch_target in degrees (0 = face along the path)")
     ap.add_argument("--stop-track-gain", type=float, default=0.0, metavar="PER_S",
                     help="ExpertConfig.stop_track_gain: stop tracks the ball's sideways offset (0 = intercept)")
+    ap.add_argument("--stop-look", type=float, default=0.0, metavar="S",
+                    help="ExpertConfig.stop_look: stop stands facing the found ball this long first (0 = at once)")
     ap.add_argument("--avoid-margin", type=float, default=0.0, metavar="M",
                     help="ExpertConfig.avoid_margin: metres more room round go_avoid's obstacle (0 = default)")
     a = ap.parse_args()
@@ -81,7 +83,7 @@ def main() -> None:
     if not (0.0 <= a.avoid_margin <= 1.0):
         ap.error(f"--avoid-margin must be in [0, 1] m, got {a.avoid_margin}")
     expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain,
-                              avoid_margin=a.avoid_margin)
+                              avoid_margin=a.avoid_margin, stop_look=a.stop_look)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),

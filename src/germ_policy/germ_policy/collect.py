@@ -91,6 +91,7 @@ class CollectConfig:
     watch_target_deg: float = 0.0      # > 0: the expert crab-walks facing its target when its path
                                        # turns at most this far from it (ExpertConfig.watch_target)
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
+    stop_look_s: float = 0.0           # > 0: stop looks at the found ball this long first (ExpertConfig.stop_look)
     avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
     obstacle_height: float = 0.35      # m, go_avoid's obstacle (SceneConfig.obstacle_height; the camera is at ~0.30)
     out: Path = Path("bags/demo")
@@ -125,6 +126,8 @@ class CollectConfig:
             raise ValueError(f"watch_target_deg must be in [0, 90] (more would walk backwards), got {self.watch_target_deg}")
         if not (self.stop_track_gain >= 0 and math.isfinite(self.stop_track_gain)):
             raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
+        if not 0.0 <= self.stop_look_s <= 5.0:
+            raise ValueError(f"stop_look_s must be in [0, 5] s, got {self.stop_look_s}")
         if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
             raise ValueError(f"avoid_margin must be in [0, 1] m, got {self.avoid_margin}")
         if not 0.05 <= self.obstacle_height <= 1.0:   # also refuses NaN
@@ -178,7 +181,7 @@ def make_expert(scene, cfg: CollectConfig, **overrides):
     from quard_sim.tasks.expert import Expert, ExpertConfig
     return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
                                       stop_track_gain=cfg.stop_track_gain, avoid_margin=cfg.avoid_margin,
-                                      **overrides))
+                                      stop_look=cfg.stop_look_s, **overrides))
 
 
 class ExpertDriver:
@@ -524,6 +527,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--stop-track-gain", type=float, default=d.stop_track_gain, metavar="PER_S",
                     help="stop: the expert holds its heading and steps towards the ball's sideways offset at "
                          "this gain (ExpertConfig.stop_track_gain; 0 = it intercepts the ball's roll)")
+    ap.add_argument("--stop-look", type=float, default=d.stop_look_s, metavar="S",
+                    help="stop: the expert stands facing the ball it found this many seconds before it "
+                         "intercepts, so its history shows the ball's drift (ExpertConfig.stop_look; 0 = at once)")
     ap.add_argument("--avoid-margin", type=float, default=d.avoid_margin, metavar="M",
                     help="go_avoid: the expert's path keeps this many metres more from the obstacle "
                          "(ExpertConfig.avoid_margin; 0 = the planner's default)")
@@ -550,7 +556,7 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
-                   avoid_margin=a.avoid_margin, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   stop_look_s=a.stop_look, avoid_margin=a.avoid_margin, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

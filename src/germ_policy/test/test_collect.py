@@ -261,6 +261,7 @@ EXPERT_OPTIONS = [
      (120.0, -1.0), "walk backwards"),
     ("--stop-track-gain", "2", "stop_track_gain", "stop_track_gain", 2.0, "stop", (float("nan"), -1.0),
      "stop_track_gain"),
+    ("--stop-look", "0.4", "stop_look_s", "stop_look", 0.4, "stop", (float("nan"), -0.1, 6.0), "stop_look_s"),
     ("--avoid-margin", "0.3", "avoid_margin", "avoid_margin", 0.3, "go_avoid", (float("nan"), -0.1, 2.0),
      "avoid_margin"),
 ]

@@ -105,6 +105,12 @@ class ExpertConfig:
     # interception goes where the ball *will be*, which only the ball's drift over the image
     # history tells, and policies trained on it picked the side at chance.  0: intercept.
     stop_track_gain: float = 0.0
+    # s, > 0: once it has found the rolling ball, stop stands facing it this long before it
+    # intercepts.  Found after a search turn, the ball's drift is not yet in the image history
+    # (its frames swept past while turning), so a camera policy cannot know the side of the
+    # expert's first sidesteps; looking first makes them follow from frames the policy has.
+    # 0: intercept at once.
+    stop_look: float = 0.0
     # m added to the planner's inflation round go_avoid's obstacle only (tunnels and the other
     # families keep the default: a wider inflation closes a tunnel's 0.9 m passage).  The policy
     # touched the obstacle in 15 of its 25 failed go_avoid episodes; trained on demos with 0.3 m
@@ -144,6 +150,7 @@ class Expert:
         self.goal: tuple[float, float] | None = None
         self.done = False
         self.seen = False
+        self.seen_at = math.inf         # sim time the target was found (search ended)
         self.last_in_view = -math.inf   # sim time the target was last inside the camera's view
         self.hold_yaw: float | None = None  # stop_track_gain: the heading held while tracking
         self.phase = "start"
@@ -162,6 +169,7 @@ class Expert:
             self.seen = False            # out of view, and out of the image history: look again
         if not self.seen:
             self.seen = off < self.cfg.search_view
+            self.seen_at = s.t
             if not self.seen:
                 self.phase = "search"    # the ball will not wait for a slow look round
                 return self._command(0.0, 0.0, self.cfg.search_rate_stop if stop else self.w_max, s)
@@ -296,6 +304,9 @@ class Expert:
             dist = float(np.linalg.norm(d))
             goal = pos + d / max(dist, 1e-9) * max(0.0, dist - self.scene.cfg.ball_radius - self.cfg.nose + self.cfg.ball_contact_push)
             return (*self._toward(pos, goal, cap=min(self.v_max, 0.3)), wz)
+        if s.t - self.seen_at < self.cfg.stop_look - 1e-6:   # (5 Hz ticks sum inexactly)
+            self.phase = "look"                        # let the history see the ball's drift first
+            return 0.0, 0.0, wz
         if self.cfg.stop_track_gain > 0:
             return self._stop_track(s, b, wz)
         # Intercept: get onto the ball's line where it passes closest, and wait there facing it.
