@@ -17,8 +17,9 @@ from quard_sim.tasks.success import Status, TaskCheck, bearing
 I = cs.INDEX
 
 
-def rollout(scene, max_ticks=300, cfg=None):
-    """Expert (``cfg``: its ExpertConfig) in the kinematic world at 5 Hz; returns (outcome, commands, states)."""
+def rollout(scene, max_ticks=300, cfg=None, phases=None):
+    """Expert (``cfg``: its ExpertConfig) in the kinematic world at 5 Hz; returns (outcome, commands,
+    states); ``phases``, a list, gets the expert's phase of every tick."""
     world, expert, check = KinematicWorld(scene), Expert(scene, cfg), TaskCheck(scene)
     cmds, states = [], []
     for _ in range(max_ticks):
@@ -27,6 +28,8 @@ def rollout(scene, max_ticks=300, cfg=None):
         st.terminate = bool(cmd[I["terminate"]] > 0.5)
         out = check.update(st)
         cmds.append(cmd), states.append(st)
+        if phases is not None:
+            phases.append(expert.phase)
         if out.done:
             return out, np.array(cmds), states
         world.step(cmd, 0.2)
@@ -283,34 +286,19 @@ def test_tracking_stop_expert_steps_to_the_side_the_ball_is_on_and_holds_its_hea
     assert stopped >= 6     # more than standing still stops (test_standing_still_rarely_stops_the_ball)
 
 
-def stop_phases(scene, cfg=None):
-    """(t, phase, command) of the expert's stop episode in the kinematic world, and its outcome."""
-    world, expert, check = KinematicWorld(scene), Expert(scene, cfg), TaskCheck(scene)
-    ticks = []
-    while True:
-        st = world.task_state()
-        cmd = expert.act(st)
-        st.terminate = bool(cmd[I["terminate"]] > 0.5)
-        if (out := check.update(st)).done:
-            return ticks, out
-        ticks.append((st.t, expert.phase, cmd))
-        world.step(cmd, 0.2)
-
-
 def test_looking_stop_expert_stands_facing_the_found_ball_before_it_intercepts():
     """stop_look: for that long after the search ends the expert only turns to face the ball,
     then intercepts as before; without it the first move after the search is a step."""
     stopped = 0
     for seed in range(8):
         scene = make_scene("stop", seed)
-        ticks, out = stop_phases(scene, ExpertConfig(stop_look=0.4))
+        phases, plain = [], []
+        out, cmds, _ = rollout(scene, cfg=ExpertConfig(stop_look=0.4), phases=phases)
         stopped += out.status == Status.SUCCESS
-        phases = [p for _, p, _ in ticks]
         first = next(i for i, p in enumerate(phases) if p != "search")
         assert phases[first:first + 2] == ["look", "look"], phases     # 0.4 s at 5 Hz
         assert "look" not in phases[first + 2:] and "search" not in phases[first:]
-        for _, p, cmd in ticks[first:first + 2]:
-            assert cmd[I["vx"]] == cmd[I["vy"]] == 0.0                 # turning to face it at most
-        plain, _ = stop_phases(scene)
-        assert "look" not in [p for _, p, _ in plain]
+        assert not cmds[first:first + 2, [I["vx"], I["vy"]]].any()      # turning to face it at most
+        rollout(scene, phases=plain)
+        assert "look" not in plain
     assert stopped >= 5
