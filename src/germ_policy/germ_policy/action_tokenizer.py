@@ -70,3 +70,27 @@ def bin_width() -> np.ndarray:
     w = _SPAN / (NUM_BINS - 1)
     w[TERMINATE] = 1.0
     return w
+
+
+# Value steps of ``snap_to_grid`` (command units): vx and vy in 0.1 m/s, wz in 0.15 rad/s, so the
+# speed words' cruise speeds (0.3 / 0.6 / 1.0 m/s) and turn rates (0.6 / 0.9 / 1.2 rad/s) and 0 lie on it.
+VELOCITY_GRID = {cs.INDEX["vx"]: 0.1, cs.INDEX["vy"]: 0.1, cs.INDEX["wz"]: 0.15}
+
+
+def snap_to_grid(bins12, grid: dict[int, float] | None = None) -> np.ndarray:
+    """Bins ``[..., 12]`` with the dims of ``grid`` moved to the bin of the nearest multiple of its step.
+
+    Why: the expert's continuous turns and sidesteps fall on many bins with a sample or two each,
+    and the Q-loss's conservative term holds each such bin near 0 on all the similar samples
+    that did not take it (docs/results.md, thirtieth session); on a coarse grid they pool.
+    """
+    grid = VELOCITY_GRID if grid is None else grid
+    vec = decode(bins12)
+    for d, step in grid.items():
+        if not step > 0:
+            raise ValueError(f"grid step of dim {d} must be > 0, got {step}")
+        vec[..., d] = np.rint(vec[..., d] / step) * step
+    out = encode(vec)
+    keep = [d for d in range(DIM) if d not in grid]
+    out[..., keep] = np.asarray(bins12)[..., keep]     # the other dims exactly as they were
+    return out

@@ -62,6 +62,7 @@ from tqdm import tqdm
 
 from quard_sim.tasks.vocabulary import FAMILIES
 
+from .action_tokenizer import snap_to_grid
 from .data.dataset import sample_weights
 from .data.mirror import MIRROR_FAMILIES
 from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
@@ -110,6 +111,9 @@ class TrainConfig:
     neighbour_bins: int = 0            # Q models: bins within this many of the data bin are regressed to a tent
                                        # below its target and spared the conservative term (0 = the paper's);
                                        # a continuous action spread over many bins is otherwise held near 0
+    velocity_grid: bool = False        # train on the data's vx / vy / wz snapped to a coarse grid of values
+                                       # (action_tokenizer.snap_to_grid) so that a continuous turn or sidestep
+                                       # pools its samples in a few bins; the head keeps its 256 bins
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
     mc_mix: float = 0.0                # Q models: TD target <- (1 - mc_mix) TD + mc_mix * MC return, so that a
@@ -271,6 +275,8 @@ class TrainingObjective(nn.Module):
     def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
                 is_demo=None, ball_pass=None, poses=None):
         H = self.model.config.history
+        if self.cfg.velocity_grid:
+            actions = torch.from_numpy(snap_to_grid(actions.cpu().numpy())).to(actions.device)
         actions = self.model.to_decode_order(actions)   # everything below works in decode order
         tokens = self.model.frame_tokens(images[:, :H], text)
         state_poses, next_poses = (None, None) if poses is None else (poses[:, :H], poses[:, -H:])
@@ -416,8 +422,8 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
-                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "target_tau",
-                "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
+                "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "velocity_grid",
+                "target_tau", "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
                 "seed", "init")
 
 
@@ -742,6 +748,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     p.add_argument("--td-loss", choices=TD_LOSSES, default=d.td_loss,
                    help="Q models' TD and conservative terms: mse (the paper's) or bce (sigmoid cross-entropy)")
+    p.add_argument("--velocity-grid", action="store_true",
+                   help="train on the data's vx / vy / wz snapped to steps of 0.1 m/s, 0.1 m/s, 0.15 rad/s")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--text-cache", default=None)
     p.add_argument("--frozen-cache", default=None, metavar="FILE",
@@ -792,6 +800,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, td_loss=a.td_loss, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
+        velocity_grid=a.velocity_grid,
         **{k: getattr(a, k) for k in _INT_OPTIONS + _FLOAT_OPTIONS})
     return cfg
 

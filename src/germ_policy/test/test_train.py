@@ -654,3 +654,22 @@ def test_init_may_add_ego_motion_and_its_poses_reach_both_states_of_the_target(t
         a = objective(images, text, actions, zeros, zeros, zeros, poses=poses)[0]
         b = objective(images, text, actions, zeros, zeros, zeros, poses=later)[0]
     assert not torch.isclose(a, b)
+
+
+def test_velocity_grid_trains_on_the_snapped_actions():
+    """--velocity-grid: the loss is the plain loss of the batch with its vx / vy / wz snapped to the grid."""
+    torch.manual_seed(0)
+    model = GermModel(small_config("germ", cache_frozen_features=False)).eval()
+    images, text, actions = random_batch(model.config)
+    zeros = torch.zeros(len(actions))
+    snapped = torch.from_numpy(action_tokenizer.snap_to_grid(actions.numpy()))
+    assert not torch.equal(snapped, actions)
+    plain = TrainingObjective(model, TrainConfig())
+    grid = TrainingObjective(model, TrainConfig(velocity_grid=True))
+    grid.target.load_state_dict(plain.target.state_dict())
+    with torch.no_grad():
+        on_grid = grid(images, text, actions, zeros, zeros, zeros)[0]
+        torch.testing.assert_close(on_grid, plain(images, text, snapped, zeros, zeros, zeros)[0])
+        assert not torch.isclose(on_grid, plain(images, text, actions, zeros, zeros, zeros)[0])
+    assert parse_args(["--synthetic-episodes", "2", "--velocity-grid"]).velocity_grid
+    assert not parse_args(["--synthetic-episodes", "2"]).velocity_grid
