@@ -6,6 +6,7 @@
     python benchmarks/expert.py --backend kinematic    # the planner alone, without legs (seconds)
     python benchmarks/expert.py --watch-target 80      # crab-walk facing the target (ExpertConfig.watch_target)
     python benchmarks/expert.py --avoid-margin 0.2     # more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
+    python benchmarks/expert.py --avoid-side left      # go_avoid always passes its obstacle on the left
 
 Episode i of a family uses seed --seed + i, gait word gaits[i % G] and speed
 word speeds[(i + i // L) % S] (G gaits, S speeds, L = lcm(G, S)), so that every gait and
@@ -77,13 +78,16 @@ def main() -> None:
                     help="ExpertConfig.stop_look: stop stands facing the found ball this long first (0 = at once)")
     ap.add_argument("--avoid-margin", type=float, default=0.0, metavar="M",
                     help="ExpertConfig.avoid_margin: metres more room round go_avoid's obstacle (0 = default)")
+    ap.add_argument("--avoid-side", choices=("left", "right"), default="",
+                    help="ExpertConfig.avoid_side: go_avoid passes its obstacle on this side (default: shorter)")
     a = ap.parse_args()
     if not 0.0 <= a.watch_target <= 90.0:  # as germ collect: more would walk backwards
         ap.error(f"--watch-target must be in [0, 90] degrees, got {a.watch_target}")
     if not (0.0 <= a.avoid_margin <= 1.0):
         ap.error(f"--avoid-margin must be in [0, 1] m, got {a.avoid_margin}")
     expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain,
-                              avoid_margin=a.avoid_margin, stop_look=a.stop_look)
+                              avoid_margin=a.avoid_margin, stop_look=a.stop_look,
+                              avoid_side=a.avoid_side)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))
     for name, given, known in (("family", families, V.FAMILIES), ("gait", gaits, V.GAIT_WORDS),
@@ -189,6 +193,7 @@ def main() -> None:
         "backend": a.backend,
         "watch_target_deg": a.watch_target,
         "avoid_margin_m": a.avoid_margin,
+        "avoid_side": a.avoid_side,
         "go_avoid_clearance_median_m": round(float(np.median(clear)), 3) if clear else None,
         "wall_s": round(wall, 1),
     })

@@ -93,6 +93,7 @@ class CollectConfig:
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
     stop_look_s: float = 0.0           # > 0: stop looks at the found ball this long first (ExpertConfig.stop_look)
     avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
+    avoid_side: str = ""               # left | right: go_avoid passes its obstacle on this side (ExpertConfig.avoid_side)
     obstacle_height: float = 0.35      # m, go_avoid's obstacle (SceneConfig.obstacle_height; the camera is at ~0.30)
     out: Path = Path("bags/demo")
     source: str = ""                   # demo | auto; "" = demo for the expert, auto otherwise
@@ -128,6 +129,8 @@ class CollectConfig:
             raise ValueError(f"stop_track_gain must be >= 0, got {self.stop_track_gain}")
         if not 0.0 <= self.stop_look_s <= 5.0:
             raise ValueError(f"stop_look_s must be in [0, 5] s, got {self.stop_look_s}")
+        if self.avoid_side not in ("", "left", "right"):
+            raise ValueError(f"avoid_side must be 'left', 'right' or '', got {self.avoid_side!r}")
         if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
             raise ValueError(f"avoid_margin must be in [0, 1] m, got {self.avoid_margin}")
         if not 0.05 <= self.obstacle_height <= 1.0:   # also refuses NaN
@@ -181,7 +184,7 @@ def make_expert(scene, cfg: CollectConfig, **overrides):
     from quard_sim.tasks.expert import Expert, ExpertConfig
     return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
                                       stop_track_gain=cfg.stop_track_gain, avoid_margin=cfg.avoid_margin,
-                                      stop_look=cfg.stop_look_s, **overrides))
+                                      stop_look=cfg.stop_look_s, avoid_side=cfg.avoid_side, **overrides))
 
 
 class ExpertDriver:
@@ -533,6 +536,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--avoid-margin", type=float, default=d.avoid_margin, metavar="M",
                     help="go_avoid: the expert's path keeps this many metres more from the obstacle "
                          "(ExpertConfig.avoid_margin; 0 = the planner's default)")
+    ap.add_argument("--avoid-side", choices=("left", "right"), default=d.avoid_side or None,
+                    help="go_avoid: the expert passes the obstacle on this side, as seen from its start "
+                         "(ExpertConfig.avoid_side; default: the shorter side)")
     ap.add_argument("--obstacle-height", type=float, default=d.obstacle_height, metavar="M",
                     help="go_avoid: the obstacle's height (SceneConfig.obstacle_height; at the default it is taller "
                          "than the head camera and hides the target from the start)")
@@ -556,7 +562,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
-                   stop_look_s=a.stop_look, avoid_margin=a.avoid_margin, obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
+                   stop_look_s=a.stop_look, avoid_margin=a.avoid_margin,
+                   avoid_side=a.avoid_side or "", obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 
 

@@ -255,6 +255,21 @@ def test_dart_options_scale_the_drift_and_set_the_delay():
             parse_args(["--driver", "dart", *bad])
 
 
+def test_avoid_side_reaches_every_expert_of_a_collection(tmp_path):
+    from germ_policy.collect import DartDriver, ExpertDriver, Job, PerturbedDriver, parse_args
+    from quard_sim.tasks.scenes import make_scene
+
+    cfg = parse_args(["--avoid-side", "left", "--families", "go_avoid", "--out", str(tmp_path)]).check()
+    assert cfg.avoid_side == "left" and parse_args([]).avoid_side == ""
+    scene, job = make_scene("go_avoid", 5), Job(0, "go_avoid", 5)
+    for driver in (ExpertDriver, PerturbedDriver, DartDriver):
+        assert driver(scene, job, cfg).expert.cfg.avoid_side == "left"
+    with pytest.raises(SystemExit):
+        parse_args(["--avoid-side", "up"])
+    with pytest.raises(ValueError, match="avoid_side"):
+        replace(cfg, avoid_side="up").check()
+
+
 # collect flag, its value, CollectConfig field, ExpertConfig field and value, family, bad values, error
 EXPERT_OPTIONS = [
     ("--watch-target", "80", "watch_target_deg", "watch_target", math.radians(80), "go_avoid",

@@ -102,6 +102,28 @@ def test_avoid_margin_widens_the_berth_round_the_obstacle_only_in_go_avoid():
     assert out.status == Status.SUCCESS
 
 
+def test_avoid_side_passes_the_obstacle_on_that_side_and_still_succeeds():
+    """avoid_side: go_avoid walks past its obstacle on the named side (seen from the start, facing
+    the target) whatever the obstacle's offset; the default takes either side."""
+    sides = {"": [], "left": [], "right": []}
+    for seed in range(6):
+        s = make_scene("go_avoid", seed)
+        obs, start = s.by_role("obstacle")[0], np.array(s.robot_start[:2])
+        d = np.subtract(s.target.xy, start)
+        d /= np.linalg.norm(d)
+        left = np.array([-d[1], d[0]])
+        for side in sides:
+            out, _, states = rollout(s, cfg=ExpertConfig(avoid_side=side))
+            assert out.status == Status.SUCCESS, (seed, side, out.detail)
+            xy = np.array([st.base_xy for st in states]) - start
+            passing = np.argmin(np.abs(xy @ d - np.dot(np.subtract(obs.xy, start), d)))
+            sides[side].append(float(xy[passing] @ left - np.dot(np.subtract(obs.xy, start), left)))
+    assert min(sides["left"]) > 0.3 and max(sides["right"]) < -0.3
+    assert min(sides[""]) < 0 < max(sides[""])
+    with pytest.raises(ValueError, match="avoid_side"):
+        ExpertConfig(avoid_side="up")
+
+
 def test_same_seed_same_expert_trajectory():
     for family in ("stop", "go_through"):
         _, a, sa = rollout(make_scene(family, 11))

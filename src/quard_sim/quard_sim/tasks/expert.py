@@ -117,7 +117,18 @@ class ExpertConfig:
     # more it touched it in 2 and spun in place instead (docs/results.md, twenty-sixth session).
     # 0: the default.
     avoid_margin: float = 0.0
+    # "left" / "right": go_avoid passes its obstacle on this side (as seen from the start, facing the
+    # target) unless that path is over avoid_side_detour times the shortest.  The shortest side is
+    # the one away from the obstacle's offset (90 % of seen scenes), an offset of a few centimetres a
+    # 128-px camera hardly resolves, so a camera policy sees the same frames followed by detours to
+    # either side (the search turns' problem, solved the same way: one side).  "": the shortest side.
+    avoid_side: str = ""
+    avoid_side_detour: float = 1.5
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self):
+        if self.avoid_side not in ("", "left", "right"):
+            raise ValueError(f"avoid_side must be 'left', 'right' or '', got {self.avoid_side!r}")
 
 
 def obstacle_shapes(objs: list[SceneObject], depth: float, wall: float) -> list:
@@ -132,6 +143,10 @@ def obstacle_shapes(objs: list[SceneObject], depth: float, wall: float) -> list:
             r = o.half * math.sqrt(2) if o.shape in ("cube", "box") else o.half
             out.append(Circle(o.xy[0], o.xy[1], r))
     return out
+
+
+def path_length(path) -> float:
+    return sum(math.dist(a, b) for a, b in zip(path[:-1], path[1:]))
 
 
 class Expert:
@@ -196,11 +211,30 @@ class Expert:
         err = bearing(s, xy)
         return 0.0, 0.0, (0.0 if abs(err) < self.cfg.face_tol else self._turn(err))
 
-    def _planner(self, objs: list[SceneObject]) -> GridPlanner:
+    def _planner(self, objs: list[SceneObject], extra: tuple = ()) -> GridPlanner:
         sc, pc = self.scene.cfg, self.cfg.planner
         if self.cfg.avoid_margin > 0 and self.scene.family == "go_avoid":
             pc = replace(pc, robot_radius=pc.robot_radius + self.cfg.avoid_margin)
-        return GridPlanner(obstacle_shapes(objs, sc.tunnel_depth, sc.tunnel_wall), pc)
+        return GridPlanner(obstacle_shapes(objs, sc.tunnel_depth, sc.tunnel_wall) + list(extra), pc)
+
+    def _plan_avoid(self, start, planner: GridPlanner, goal) -> list[tuple[float, float]]:
+        """go_avoid's path, on ``avoid_side`` of the obstacle: a thin wall from the obstacle out to
+        the other side closes that way round, unless going round it costs too much."""
+        shortest = planner.plan(start, goal)
+        if not self.cfg.avoid_side:
+            return shortest
+        obs = self.scene.by_role("obstacle")[0]
+        d = np.subtract(self.scene.target.xy, start)
+        left = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-9)
+        away = -left if self.cfg.avoid_side == "left" else left
+        reach = 4.0                        # m: past anything the start box and the obstacle's size allow
+        c = np.array(obs.xy) + away * reach / 2
+        wall = Rect(float(c[0]), float(c[1]), math.atan2(away[1], away[0]), reach / 2, 0.02)
+        try:
+            sided = self._planner(self.scene.others(), (wall,)).plan(start, goal)
+        except ValueError:                 # the wall closed the goal in: take the shortest way
+            return shortest
+        return sided if path_length(sided) <= self.cfg.avoid_side_detour * path_length(shortest) else shortest
 
     def _follow(self, s: TaskState, path: list[tuple[float, float]]) -> tuple[float, float, float]:
         """Pure pursuit: walk forward towards a point ``lookahead`` further along the path."""
@@ -263,7 +297,10 @@ class Expert:
         if self.path is None:
             planner = self._planner(self.scene.others())
             self.goal = self._standoff_goal(s, tgt, planner)
-            self.path = planner.plan(s.base_xy, self.goal)
+            if self.scene.family == "go_avoid":
+                self.path = self._plan_avoid(s.base_xy, planner, self.goal)
+            else:
+                self.path = planner.plan(s.base_xy, self.goal)
             self.phase = "walk"
         if self.phase == "walk" and (math.dist(s.base_xy, self.goal) < self.cfg.goal_tol
                                      or surface_dist(s, tgt) < self.cfg.standoff - 0.05):
