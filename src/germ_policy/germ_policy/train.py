@@ -113,7 +113,8 @@ class TrainConfig:
                                        # a continuous action spread over many bins is otherwise held near 0
     velocity_grid: bool = False        # train on the data's vx / vy / wz snapped to a coarse grid of values
                                        # (action_tokenizer.snap_to_grid) so that a continuous turn or sidestep
-                                       # pools its samples in a few bins; the head keeps its 256 bins
+                                       # pools its samples in a few bins; the head keeps its 256 bins.  It did
+                                       # not make the head fit the stop sidesteps (docs/results.md, 40th session)
     target_tau: float = 0.01           # EMA rate of the target network per step
     mc_lower_bound: bool = True        # TD target >= Monte-Carlo return
     mc_mix: float = 0.0                # Q models: TD target <- (1 - mc_mix) TD + mc_mix * MC return, so that a
