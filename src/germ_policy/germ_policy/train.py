@@ -16,6 +16,11 @@ One step, read top to bottom in ``TrainingObjective.forward``:
     frame's tokens (data/grounding_labels.py).  The head is a training device: it is saved
     for --resume but is not part of the policy; with ``--set place_token=true`` it is the
     model's own place head instead, whose output the action head reads.
+  * with ``--swap-grounding-weight W`` (needs the grounding loss): + W x the same head's
+    cross-entropy on the current frame encoded with the instruction naming another object of
+    the scene (a distractor, another letter box, the other tunnel) against that object's place:
+    the same pixels, other words, another answer.  The grounding alone confused objects that
+    share a colour or a shape (docs/results.md, forty-first session).
   * with ``--pass-weight W`` (any model): + W x cross-entropy of a linear head that says, from
     all the state frames' tokens, where the stop ball will pass the robot (left / through /
     right: ``grounding_labels.ball_pass_sides``), a side no single frame shows; the policies
@@ -123,6 +128,10 @@ class TrainConfig:
     aux_weight: float = 0.01           # weight of the MoE load-balancing loss
     grounding_weight: float = 0.0      # weight of the auxiliary target-place loss on the image tokens
                                        # (0 = off); the policies did not learn which object is named
+    swap_grounding_weight: float = 0.0  # + this x the grounding loss on the current frame with the words
+                                       # changed: the instruction naming another object of the scene, and
+                                       # that object's place (0 = off; needs grounding_weight > 0).  The
+                                       # grounding head put a "blue cylinder" where a green one stood
     pass_weight: float = 0.0           # weight of the auxiliary loss naming where the stop ball will pass,
                                        # from the whole image history's tokens (0 = off)
     keyframe_weight: float = 1.0       # loss weight of the steps that start or end a turn on the spot,
@@ -148,8 +157,8 @@ class TrainConfig:
 # ------------------------------------------------------------------------- data
 def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
-        if cfg.grounding_weight > 0 or cfg.pass_weight > 0:
-            raise SystemExit("train: --grounding-weight and --pass-weight need episode bags (the synthetic toy "
+        if cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.swap_grounding_weight > 0:
+            raise SystemExit("train: --grounding-weight, --swap-grounding-weight and --pass-weight need episode bags (the synthetic toy "
                              "data has no scenes)")
         if cfg.balance_families or cfg.mirror:
             raise SystemExit("train: --balance-families and --mirror need episode bags (the synthetic toy data "
@@ -177,6 +186,7 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes,
                           target_places=cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only,
+                          named_others=cfg.swap_grounding_weight > 0,
                           ego_motion=model_cfg.ego_motion,
                           mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only)
 
@@ -262,6 +272,8 @@ class TrainingObjective(nn.Module):
             target.frozen_cache = model.frozen_cache  # same frozen weights: share the cache
             self.__dict__["target"] = target
         self.grounding_head = None
+        if cfg.swap_grounding_weight > 0 and cfg.grounding_weight <= 0:
+            raise ValueError("swap_grounding_weight needs grounding_weight > 0: it trains the same place head")
         if model.config.place_token and cfg.grounding_weight <= 0:
             raise ValueError("place_token needs grounding_weight > 0: the grounding loss trains its place head")
         if cfg.grounding_weight > 0 and not model.config.place_token:   # else the model's own place head
@@ -274,7 +286,7 @@ class TrainingObjective(nn.Module):
             self.pass_head = nn.Linear(c.history * c.tokens_per_image * c.d_model, 3)
 
     def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
-                is_demo=None, ball_pass=None, poses=None):
+                is_demo=None, ball_pass=None, poses=None, other_text=None, other_place=None):
         H = self.model.config.history
         if self.cfg.velocity_grid:
             actions = torch.from_numpy(snap_to_grid(actions.cpu().numpy())).to(actions.device)
@@ -283,6 +295,7 @@ class TrainingObjective(nn.Module):
         state_poses, next_poses = (None, None) if poses is None else (poses[:, :H], poses[:, -H:])
         logits, aux = self.model(self.model.add_ego_motion(tokens, state_poses), actions)
         grounding = self._grounding_loss(tokens, target_place)
+        swapped = self._swap_grounding_loss(images[:, H - 1:H], other_text, other_place)
         passing = self._pass_loss(tokens, ball_pass)
         weights = self._sample_weights(keyframe)
         if self.target is None:
@@ -312,6 +325,9 @@ class TrainingObjective(nn.Module):
         if grounding is not None:
             metrics["grounding_loss"], metrics["grounding_accuracy"] = grounding[0].detach(), grounding[1]
             loss = loss + self.cfg.grounding_weight * grounding[0]
+        if swapped is not None:
+            metrics["swap_grounding_loss"], metrics["swap_grounding_accuracy"] = swapped[0].detach(), swapped[1]
+            loss = loss + self.cfg.swap_grounding_weight * swapped[0]
         if passing is not None:
             metrics["pass_loss"], metrics["pass_accuracy"] = passing[0].detach(), passing[1]
             loss = loss + self.cfg.pass_weight * passing[0]
@@ -331,11 +347,24 @@ class TrainingObjective(nn.Module):
             return None
         if target_place is None:
             raise ValueError("grounding_weight > 0 needs target_place labels in the batch (episode bags)")
-        if self.grounding_head is None:
-            logits = self.model.place_logits(tokens).float()              # [B, H, places]
-        else:
-            logits = self.grounding_head(tokens.flatten(2).float())
+        logits = self._place_logits(tokens)
         return self._known_cross_entropy(logits.reshape(-1, logits.shape[-1]), target_place.reshape(-1))
+
+    def _swap_grounding_loss(self, frame, other_text, other_place):
+        """The same place head on the current frame encoded with the instruction naming another
+        object: the words change, the answer must follow them."""
+        if self.cfg.swap_grounding_weight <= 0:
+            return None
+        if other_text is None or other_place is None:
+            raise ValueError("swap_grounding_weight > 0 needs other_text and other_place (named_others samples)")
+        logits = self._place_logits(self.model.frame_tokens(frame, other_text))[:, 0]   # [B, places]
+        return self._known_cross_entropy(logits, other_place.reshape(-1))
+
+    def _place_logits(self, tokens):
+        """[B, F, S, d] tokens -> [B, F, places] logits of the grounding head (or the model's place head)."""
+        if self.grounding_head is None:
+            return self.model.place_logits(tokens).float()
+        return self.grounding_head(tokens.flatten(2).float())
 
     def _pass_loss(self, tokens, ball_pass):
         """Cross-entropy of where the stop ball will pass, from all state frames' tokens, and its accuracy."""
@@ -424,7 +453,8 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
                 "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "velocity_grid",
-                "target_tau", "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "pass_weight", "keyframe_weight", "bc_weight",
+                "target_tau", "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "swap_grounding_weight",
+                "pass_weight", "keyframe_weight", "bc_weight",
                 "seed", "init")
 
 
@@ -475,7 +505,9 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
     spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
     which start at zero, or the place token (place_token: a fresh place head, its embedding at zero
-    unless place_embed_std says otherwise) or ego-motion (ego_motion: its output at zero).  And it may
+    unless place_embed_std says otherwise) or ego-motion (ego_motion: its output at zero), or whiten
+    the instruction embedding (text_whitening: fitted before the first step, FiLM rewritten so the
+    model computes what the checkpoint did).  And it may
     have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
     (the residual stream passes through) and the grown model decides exactly as the checkpoint.
@@ -490,13 +522,15 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     spacing = ("history_stride", "history_ticks")
     resolution = ("output_stride",)   # the same weights on a finer or coarser map
     objectives = ("model",) if {ours["model"], theirs.get("model")} <= {"germ", "germ_no_rl"} else ()
-    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion")   # off there, on here
+    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion",
+             "text_whitening")   # off there, on here
     if any(k not in spacing + resolution + objectives and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
                          " num_layers upwards, and spatial_position / ordinal_action_code / place_token / ego_motion"
+                         " / text_whitening"
                          " switched on may differ; germ and germ_no_rl may start from each other)")
     if "model" in diff:
         print(f"train: a {ours['model']} model from {path}'s {theirs['model']} weights (the same network)")
@@ -536,6 +570,10 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
         for k, v in objective.model.ego_embed.state_dict().items():
             state[f"ego_embed.{k}"] = v.detach().clone()
         print("train: ego-motion added to the frames' tokens, its embedding's output at zero")
+    if "text_whitening" in diff:   # identity until train() fits it, rewriting FiLM to compute the same
+        for k in ("text_mean", "text_whiten", "text_whitening_fitted"):
+            state[k] = getattr(objective.model, k).detach().clone()
+        print("train: the instruction embedding whitened (fitted on the training instructions, FiLM rewritten to match)")
     if "num_layers" in diff:
         fresh = objective.model.state_dict()
         for i in range(theirs["num_layers"], ours["num_layers"]):
@@ -595,7 +633,8 @@ class MetricsLog:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         keys = [k for k in ("loss", "td_loss", "conservative_loss", "ce_loss", "aux_loss", "q_data_mean",
-                            "bin_accuracy", "grounding_loss", "grounding_accuracy", "pass_loss", "pass_accuracy")
+                            "bin_accuracy", "grounding_loss", "grounding_accuracy", "swap_grounding_accuracy",
+                            "pass_loss", "pass_accuracy")
                 if k in self.rows[-1]]
         fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
         steps = [int(r["step"]) for r in self.rows]
@@ -628,6 +667,8 @@ def train(cfg: TrainConfig) -> Path:
     if has_run and not cfg.resume:
         raise SystemExit(f"train: {run} already holds a run; pass --resume to continue it or pick another --out")
 
+    if cfg.swap_grounding_weight > 0 and cfg.grounding_weight <= 0:
+        raise SystemExit("train: --swap-grounding-weight needs --grounding-weight > 0 (it trains the same head)")
     torch.manual_seed(cfg.seed)  # same initial weights on every rank
     model = GermModel(model_cfg).to(device)
     objective = TrainingObjective(model, cfg)
@@ -650,6 +691,14 @@ def train(cfg: TrainConfig) -> Path:
     text_encoder = TextEncoder(cfg.text_cache)
     dataset = build_dataset(cfg, model_cfg)
     warm_frozen_cache(model, dataset, cfg.progress and rank == 0, cfg.frozen_cache_file if rank == 0 else None)
+    if model_cfg.text_whitening and not bool(model.text_whitening_fitted):   # a new run, not a resume
+        texts = dataset.instructions()
+        emb = text_encoder.encode(texts)
+        for m in (model, objective.target):
+            if m is not None:
+                m.fit_text_whitening(emb)
+        if rank == 0:
+            print(f"train: instruction whitening fitted on the data's {len(texts)} distinct instructions")
     from .data.dataset import collate
     groups = dataset.family_per_sample() if cfg.balance_families else None
     sampler = StepBatchSampler(np.asarray(dataset.is_demo_mask(), bool), cfg.demo_ratio, cfg.batch_size,
@@ -677,9 +726,14 @@ def train(cfg: TrainConfig) -> Path:
         places = batch["target_place"].to(device) if "target_place" in batch else None
         passes = batch["ball_pass"].to(device) if "ball_pass" in batch else None
         poses = batch["poses"].to(device) if "poses" in batch else None
+        other_text = other_place = None
+        if "other_instruction" in batch:   # no other object: the sample's own words, its label unknown
+            other_text = text_encoder.encode([o or i for o, i in zip(batch["other_instruction"],
+                                                                    batch["instruction"])]).to(device)
+            other_place = batch["other_place"].to(device)
         with amp:
             loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device),
-                                batch["is_demo"].to(device), passes, poses)
+                                batch["is_demo"].to(device), passes, poses, other_text, other_place)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
@@ -717,7 +771,7 @@ def train(cfg: TrainConfig) -> Path:
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints",
                 "cache_episodes", "neighbour_bins")
 _FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
-                  "pass_weight", "keyframe_weight", "bc_weight", "grad_clip", "mc_mix")
+                  "swap_grounding_weight", "pass_weight", "keyframe_weight", "bc_weight", "grad_clip", "mc_mix")
 
 
 def parse_args(argv: list[str] | None) -> TrainConfig:

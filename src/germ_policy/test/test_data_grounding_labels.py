@@ -155,3 +155,52 @@ def test_samples_carry_where_the_ball_will_pass_seen_from_their_current_frame(tm
         assert recorded[k] == (PASS_LEFT if side[k] > 0.2 else PASS_RIGHT if side[k] < -0.2 else PASS_CENTRE)
     swap = {PASS_LEFT: PASS_RIGHT, PASS_RIGHT: PASS_LEFT, PASS_CENTRE: PASS_CENTRE, UNKNOWN: UNKNOWN}
     assert mirrored == {k: swap[v] for k, v in recorded.items()}
+
+
+def test_other_objects_are_named_in_the_episodes_own_words():
+    """Every nameable other object (not the obstacle, none in stop) gets the instruction with only
+    its name in place of the target's, and parses back to it."""
+    from germ_policy.data.grounding_labels import named_others
+    from quard_sim.tasks.instructions import parse
+    for family, seed in (("go_to", 11), ("go_avoid", 5), ("distinguish", 2), ("go_through", 1)):
+        scene = episode_scene(family, seed)
+        others = named_others(family, seed, scene.instruction)
+        want = [o for o in scene.objects if not o.is_target and o.role != "obstacle"]
+        assert len(others) == len(want) >= 1
+        for (text, xy), o in zip(others, want):
+            assert xy == o.xy and parse(text).target == o.label and parse(text).family == family
+            assert text.replace(o.label, scene.target.label) == scene.instruction
+    stop = episode_scene("stop", 24)
+    assert named_others("stop", 24, stop.instruction) == []
+    assert named_others("go_to", 12, episode_scene("go_to", 11).instruction) == []   # no such scene
+
+
+def test_samples_name_another_object_and_where_it_is_in_the_current_frame(tmp_path):
+    """``named_others``: each step names one of the scene's other objects in turn, labelled with its
+    place in the step's current frame (left and right swapped in a mirrored copy); stop has none."""
+    scene = episode_scene("go_to", 11)
+    write_episode(tmp_path, "turning", family="go_to", seed=11, instruction=scene.instruction,
+                  seconds=6.0, spin=SPIN)
+    stop = episode_scene("stop", 24)
+    write_episode(tmp_path, "ball", family="stop", seed=24, instruction=stop.instruction, seconds=2.0)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True, named_others=True, history=3,
+                        mirror_families=("go_to",))
+    others = [o for o in scene.objects if o.role == "distractor"]
+    seen = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        if s["instruction"] == stop.instruction:
+            assert s["other_instruction"] == "" and int(s["other_place"]) == UNKNOWN
+            continue
+        o = others[s["step"] % len(others)]
+        assert s["other_instruction"] == scene.instruction.replace(scene.target.label, o.label)
+        rel = math.degrees(math.atan2(o.xy[1], o.xy[0]) - SPIN * 10 * s["step"])
+        want = int(place_classes(np.radians([(rel + 180.0) % 360.0 - 180.0]))[0])
+        if s["mirrored"]:
+            want = {1: 3, 3: 1}.get(want, want)
+        assert int(s["other_place"]) == want
+        seen.add(want)
+    assert seen == {0, 1, 2, 3}
+    assert "other_instruction" not in EpisodeDataset(tmp_path, progress=False, target_places=True)[0]
+    with pytest.raises(ValueError, match="named_others needs target_places"):
+        EpisodeDataset(tmp_path, progress=False, named_others=True)

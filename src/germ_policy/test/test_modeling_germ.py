@@ -331,3 +331,53 @@ def test_an_ego_motion_policy_needs_finite_poses():
     for bad in (None, np.zeros((5, 3)), np.full((6, 3), np.nan)):
         with pytest.raises(ValueError, match="poses"):
             policy.act(frames, "Stop the red ball.", poses=bad)
+
+
+def _instruction_like(n: int, dim: int, seed: int = 0):
+    """Unit embeddings like the sentence encoder's: a large shared part, a few strong factors
+    (wording) and one weak one (a colour word, +-1).  Returns (embed(factors, colour), embeddings)."""
+    g = torch.Generator().manual_seed(seed)
+    shared, factors, colour = torch.randn(dim, generator=g), torch.randn(4, dim, generator=g), torch.randn(dim, generator=g)
+
+    def embed(f, c):
+        return torch.nn.functional.normalize(3 * shared + f @ factors + 0.3 * c * colour, dim=-1)
+    signs = torch.randint(0, 2, (n, 1), generator=g) * 2.0 - 1.0
+    return embed, embed(torch.randn(n, 4, generator=g), signs)
+
+
+def test_text_whitening_computes_what_the_model_did_and_spreads_the_words_apart(tmp_path):
+    torch.manual_seed(0)
+    m = GermModel(small_config("germ", text_whitening=True, cache_frozen_features=False)).eval()
+    with torch.no_grad():   # a trained-looking FiLM (it starts as the identity)
+        for p in m.encoder.films.parameters():
+            p.normal_(0, 0.1)
+    embed, emb = _instruction_like(200, m.config.text_dim)
+    images, _, actions = random_batch(m.config, frames=6)
+    text = emb[:2]
+    with torch.no_grad():
+        before = m.frame_tokens(images, text)
+        m.fit_text_whitening(emb)
+        torch.testing.assert_close(m.frame_tokens(images, text), before, atol=2e-5, rtol=1e-4)
+    assert bool(m.text_whitening_fitted)
+    z = (emb - m.text_mean) @ m.text_whiten
+    var = torch.linalg.eigvalsh(torch.cov(z.T))
+    assert var.max() <= 1.0 + 1e-4 and var.max() > 0.9         # the strong factors at ~unit variance
+    # two instructions that differ only in the colour word: nearly parallel raw, far apart whitened
+    f = torch.zeros(1, 4)
+    a, b = embed(f, 1.0), embed(f, -1.0)
+    za, zb = (a - m.text_mean) @ m.text_whiten, (b - m.text_mean) @ m.text_whiten
+    cos = torch.nn.functional.cosine_similarity
+    assert cos(a, b).item() > 0.98 and cos(za, zb).item() < 0.6
+    with pytest.raises(ValueError, match="already fitted"):
+        m.fit_text_whitening(emb)
+    save_pretrained(m, tmp_path / "ckpt")                       # the fitted whitening is saved with the weights
+    loaded = load_pretrained(tmp_path / "ckpt").eval()
+    assert bool(loaded.text_whitening_fitted)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.frame_tokens(images, text), before, atol=2e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="text_whitening=True"):
+        GermModel(small_config("germ")).fit_text_whitening(emb)
+    fresh = GermModel(small_config("germ", text_whitening=True))
+    for bad in (emb[:1], emb[:, :10]):
+        with pytest.raises(ValueError, match="embeddings must be"):
+            fresh.fit_text_whitening(bad)

@@ -221,6 +221,35 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     assert other.returncode != 0 and "its model config differs" in other.stderr
 
 
+def test_init_may_whiten_the_instruction_embedding_and_starts_from_the_same_policy(tmp_path, text_cache):
+    """--init RUN --set text_whitening=true: the whitening is fitted on the data's instructions before
+    the first step and FiLM rewritten, so at lr 0 the model computes what RUN's did; a resume keeps
+    the fitted whitening instead of fitting it again."""
+    from germ_policy.policies.germ.modeling_germ import load_pretrained, resolve_checkpoint
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = tmp_path / "base"
+    subprocess.run(trainer_cmd(base, text_cache, "--steps", "2"), check=True, env=env, capture_output=True, timeout=300)
+    white = tmp_path / "white"
+    out = subprocess.run(trainer_cmd(white, text_cache, "--steps", "2", "--init", str(base), "--lr", "0",
+                                     "--set", "text_whitening=true"),
+                         check=True, env=env, capture_output=True, text=True, timeout=300)
+    assert f"whitening fitted on the data's {EPISODES} distinct instructions" in out.stdout
+    a, b = (load_pretrained(resolve_checkpoint(r)).eval() for r in (base, white))
+    assert bool(b.text_whitening_fitted) and b.text_mean.abs().sum() > 0
+    assert not torch.equal(a.encoder.films[0].gamma.weight, b.encoder.films[0].gamma.weight)   # rewritten
+    images, _, actions = random_batch(a.config, frames=a.config.history)
+    text = TextEncoder(text_cache).encode([m["instruction"] for m in SyntheticEpisodeDataset(
+        EPISODES, seed=0, image_size=(64, 64)).meta][:2])
+    with torch.no_grad():
+        torch.testing.assert_close(b(b.frame_tokens(images, text), actions)[0],
+                                   a(a.frame_tokens(images, text), actions)[0], atol=1e-4, rtol=1e-4)
+    again = subprocess.run(trainer_cmd(white, text_cache, "--steps", "4", "--init", str(base), "--lr", "0",
+                                       "--set", "text_whitening=true", "--resume"),
+                           check=True, env=env, capture_output=True, text=True, timeout=300)
+    assert "whitening fitted" not in again.stdout
+    assert torch.equal(load_pretrained(resolve_checkpoint(white)).text_mean, b.text_mean)
+
+
 def test_keyframe_weight_weighs_the_flagged_steps():
     """--keyframe-weight K: flagged samples count K times in the batch mean; none flagged = plain mean."""
     torch.manual_seed(0)
@@ -528,10 +557,35 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
     changed = subprocess.run(cmd(4, "--resume", "--grounding-weight", "0.5"), env=env, capture_output=True,
                              text=True, timeout=300)
     assert changed.returncode != 0 and "grounding_weight was 1.0" in changed.stderr
-    for flag in ("--grounding-weight", "--pass-weight"):
-        synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, flag, "1"), env=env,
+    for flag in ("--grounding-weight", "--pass-weight", "--swap-grounding-weight"):
+        synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, "--grounding-weight", "1", flag, "1"), env=env,
                                    capture_output=True, text=True, timeout=300)
         assert synthetic.returncode != 0 and "need episode bags" in synthetic.stderr
+
+
+def test_swap_grounding_trains_from_bags_and_needs_the_grounding_loss(tmp_path, text_cache):
+    from episode_fixtures import write_episode
+    from germ_policy.data.grounding_labels import named_others
+    from quard_sim.tasks.scenes import episode_scene
+    scene = episode_scene("go_to", 11)
+    TextEncoder(text_cache).encode([scene.instruction] + [t for t, _ in named_others("go_to", 11, scene.instruction)])
+    bags = tmp_path / "bags"
+    write_episode(bags, "turning", family="go_to", seed=11, instruction=scene.instruction, seconds=6.0,
+                  spin=2 * math.pi / 300)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def cmd(run, *extra):
+        c = trainer_cmd(run, text_cache, "--steps", "2", "--model", "rt1", "--demo-ratio", "-1", *extra)
+        i = c.index("--synthetic-episodes")
+        return c[:i] + ["--data", str(bags)] + c[i + 2:]
+
+    subprocess.run(cmd(tmp_path / "run", "--grounding-weight", "1", "--swap-grounding-weight", "1"), check=True,
+                   env=env, capture_output=True, timeout=300)
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert "swap_grounding_loss" in rows[0] and "swap_grounding_accuracy" in rows[0]
+    alone = subprocess.run(cmd(tmp_path / "alone", "--swap-grounding-weight", "1"), env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert alone.returncode != 0 and "needs --grounding-weight" in alone.stderr
 
 
 def _auxiliary_setup(**train):
@@ -557,6 +611,31 @@ def test_grounding_loss_reaches_the_encoder():
     assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
     none, _ = objective._grounding_loss(tokens.detach(), torch.full((2, cfg.history), -1))
     assert none.item() == 0.0
+
+
+def test_swap_grounding_scores_the_current_frame_under_the_other_words():
+    """--swap-grounding-weight: the grounding head on the current frame encoded with another
+    instruction, against that object's place; the words change the loss, the gradient reaches
+    FiLM, unlabelled samples add nothing, and it needs the grounding loss's head."""
+    cfg, model, objective, _ = _auxiliary_setup(grounding_weight=1.0, swap_grounding_weight=1.0)
+    with torch.no_grad():   # FiLM starts as the identity, which ignores the words
+        for p in model.encoder.films.parameters():
+            p.normal_(0, 0.1)
+    frame = torch.randint(0, 256, (2, 1, 64, 64, 3), dtype=torch.uint8)
+    words, other_words = torch.randn(2, cfg.text_dim), torch.randn(2, cfg.text_dim)
+    ce, _ = objective._swap_grounding_loss(frame, words, torch.tensor([2, -1]))
+    ce.backward()
+    assert model.encoder.films[0].gamma.weight.grad.abs().sum() > 0
+    logits = objective.grounding_head(model.frame_tokens(frame[:1], words[:1])[0, 0].flatten().detach())
+    assert ce.item() == pytest.approx(torch.nn.functional.cross_entropy(logits[None], torch.tensor([2])).item(), rel=1e-5)
+    other, _ = objective._swap_grounding_loss(frame, other_words, torch.tensor([2, -1]))
+    assert abs(other.item() - ce.item()) > 1e-4
+    none, _ = objective._swap_grounding_loss(frame, words, torch.tensor([-1, -1]))
+    assert none.item() == 0.0
+    with pytest.raises(ValueError, match="other_text and other_place"):
+        objective._swap_grounding_loss(frame, None, None)
+    with pytest.raises(ValueError, match="swap_grounding_weight needs grounding_weight"):
+        TrainingObjective(model, TrainConfig(swap_grounding_weight=1.0))
 
 
 def test_pass_loss_reads_the_whole_history_and_reaches_the_encoder():

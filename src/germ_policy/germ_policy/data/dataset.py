@@ -29,6 +29,10 @@ skipped; they never stop a training run.
                 each state frame, or -1 (data/grounding_labels.py)
     ball_pass   int64 (with ``target_places=True``): where the stop ball will pass the robot seen
                 from the current frame, 1 left / 2 through / 3 right, or -1 (``ball_pass_sides``)
+    other_instruction str, other_place int64 (with ``named_others=True``): the instruction naming
+                another object of the scene instead of the target (one per step, in turn), and
+                that object's place in the current frame; "" and -1 where there is none
+                (``grounding_labels.named_others``; train.py's swap_grounding_weight)
     poses       float32 [len(images), 3] (with ``ego_motion=True``): the robot's odometry pose
                 (x, y, yaw) at each of the images, the state's and the next state's
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
@@ -107,6 +111,7 @@ class DataConfig:
     mirror_families: tuple[str, ...] = ()  # also read these families' episodes mirrored (data/mirror.py)
     mirror_in_view_only: bool = False  # ... only where the target is in view (needs target_places); a
                                        # mirrored draw with it out of view is served as recorded
+    named_others: bool = False       # add another object's instruction and place (needs target_places)
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -124,6 +129,8 @@ class DataConfig:
         self.mirror_families = tuple(self.mirror_families)
         if self.mirror_in_view_only and not self.target_places:
             raise ValueError("mirror_in_view_only needs target_places=True (the grounding labels say where it is)")
+        if self.named_others and not self.target_places:
+            raise ValueError("named_others needs target_places=True (they are grounding labels too)")
         bad = [f for f in self.mirror_families if f not in FAMILIES]
         if bad:
             raise ValueError(f"mirror_families: unknown task families {bad}; choose from {', '.join(FAMILIES)}")
@@ -310,6 +317,7 @@ class _Decoded:
     passes: np.ndarray | None = None  # [T] int64 stop-ball pass sides of the step frames
     mirrored_actions: np.ndarray | None = None  # [T, 12] bins of the mirrored commands
     poses: np.ndarray | None = None   # [T, 3] float32 odometry x, y, yaw at the step frames
+    others: list | None = None        # [(instruction, places [T] int64)] of the scene's other nameable objects
 
 
 class EpisodeDataset(Dataset):
@@ -383,6 +391,10 @@ class EpisodeDataset(Dataset):
         """Per sample: the task family of its episode (str)."""
         return self._per_sample([str(e.meta.get("family", "")) for e in self.episodes])
 
+    def instructions(self) -> list[str]:
+        """The episodes' distinct instructions, sorted."""
+        return sorted({str(e.meta.get("instruction", "")) for e in self.episodes} - {""})
+
     def episode_frames(self, ep: int, mirrored: bool = False) -> np.ndarray:
         """All step frames [T, H, W, 3] uint8 of episode ``ep`` (decoded once, then cached)."""
         frames = self._decode(ep).step_frames
@@ -412,6 +424,10 @@ class EpisodeDataset(Dataset):
                                                     steps.odom_t, steps.odom_pose, steps.start_t)
             passes = grounding_labels.ball_pass_sides(m.family, m.seed, m.instruction, steps.frame_t[per_step],
                                                       steps.odom_t, steps.odom_pose, steps.start_t)
+        others = None
+        if self.cfg.named_others:
+            others = [(text, grounding_labels.object_places(xy, steps.frame_t[per_step], steps.odom_t, steps.odom_pose))
+                      for text, xy in grounding_labels.named_others(m.family, m.seed, m.instruction)]
         poses = None
         if self.cfg.ego_motion:
             if len(steps.odom_t) == 0:
@@ -433,7 +449,7 @@ class EpisodeDataset(Dataset):
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
                        mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
                        keyframe=keyframes(commands), places=places, passes=passes,
-                       mirrored_actions=mirrored, poses=poses)
+                       mirrored_actions=mirrored, poses=poses, others=others)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
             self._cache.popitem(last=False)
@@ -486,6 +502,13 @@ class EpisodeDataset(Dataset):
             sample["target_place"] = torch.from_numpy(mirror.mirror_places(places) if mirrored else places.copy())
             now = dec.passes[window[self.cfg.history - 1:self.cfg.history]]
             sample["ball_pass"] = torch.from_numpy(mirror.mirror_places(now) if mirrored else now.copy())[0]
+        if dec.others is not None:
+            text, place = "", np.full(1, grounding_labels.UNKNOWN, dtype=np.int64)
+            if dec.others:   # the objects in turn along the episode: each named on some of its steps
+                text, places = dec.others[t % len(dec.others)]
+                place = places[window[self.cfg.history - 1:self.cfg.history]]
+            sample["other_instruction"] = text
+            sample["other_place"] = torch.from_numpy(mirror.mirror_places(place) if mirrored else place.copy())[0]
         return sample
 
 

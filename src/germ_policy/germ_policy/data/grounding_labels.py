@@ -78,6 +78,40 @@ def target_xy(family: str, seed: int, instruction: str) -> tuple[float, float] |
     return None if scene is None else scene.target.xy
 
 
+def named_others(family: str, seed: int, instruction: str) -> list[tuple[str, tuple[float, float]]]:
+    """The scene's other objects an instruction could name (go_to / go_avoid's distractors, the
+    other letter boxes, the other tunnel): for each, the episode's instruction naming it instead of
+    the target, and where it stands.  Only rewordings the parser reads as that object are kept;
+    none for stop (one ball), the obstacle, or a scene that cannot be regenerated."""
+    from quard_sim.tasks.instructions import InstructionError, parse
+
+    scene = regenerated_scene(family, int(seed), instruction)
+    if scene is None or scene.target.label not in instruction:
+        return []
+    out = []
+    for o in scene.objects:
+        if o.is_target or o.role not in ("distractor", "letter_box", "tunnel"):
+            continue
+        text = instruction.replace(scene.target.label, o.label)
+        try:
+            if parse(text).target != o.label:
+                continue
+        except InstructionError:
+            continue
+        out.append((text, o.xy))
+    return out
+
+
+def object_places(xy, frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray) -> np.ndarray:
+    """Place class of a still object at ``xy`` in each frame (stamps ``frame_t``, ns), from the
+    latest odometry pose at or before it; all UNKNOWN without odometry."""
+    if len(odom_t) == 0:
+        return np.full(len(frame_t), UNKNOWN, dtype=np.int64)
+    base, yaw = poses_at(np.asarray(frame_t), odom_t, odom_pose)
+    d = np.asarray(xy, dtype=np.float64)[None, :] - base
+    return place_classes(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw))
+
+
 def yaw_of(quat_xyzw: np.ndarray) -> np.ndarray:
     """Heading (rad) of [N, 4] quaternions in ROS (x, y, z, w) order."""
     x, y, z, w = np.moveaxis(np.asarray(quat_xyzw, dtype=np.float64), -1, 0)
@@ -138,15 +172,12 @@ def target_places(family: str, seed: int, instruction: str, frame_t: np.ndarray,
     ball = scene is not None and bool(scene.by_role("ball"))
     if scene is None or len(odom_t) == 0 or (ball and start_t is None):
         return unknown
+    if not ball:
+        return object_places(scene.target.xy, frame_t, odom_t, odom_pose)
     base, yaw = poses_at(frame_t, odom_t, odom_pose)
-    if ball:
-        xy = scene.ball_roll((frame_t - start_t) * 1e-9)
-    else:
-        xy = np.asarray(scene.target.xy)[None, :]
-    d = xy - base
+    d = scene.ball_roll((frame_t - start_t) * 1e-9) - base
     places = place_classes(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw))
-    if ball:    # once the robot may have touched the ball, its free roll says nothing
-        near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < BALL_CONTACT_M)
-        if len(near):
-            places[near[0]:] = UNKNOWN
+    near = np.flatnonzero(np.hypot(d[:, 0], d[:, 1]) < BALL_CONTACT_M)
+    if len(near):   # once the robot may have touched the ball, its free roll says nothing
+        places[near[0]:] = UNKNOWN
     return places
