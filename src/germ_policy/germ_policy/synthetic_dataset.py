@@ -124,10 +124,6 @@ class SyntheticEpisodeDataset(Dataset):
     def __len__(self) -> int:
         return len(self.index)
 
-    def instructions(self) -> list[str]:
-        """The episodes' distinct instructions, sorted."""
-        return sorted({m["instruction"] for m in self.meta})
-
     def __getitem__(self, i: int) -> dict:
         e, t = self.index[i]
         frames, meta = self.frames[e], self.meta[e]

@@ -505,9 +505,7 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     weights then see frames further apart and learn to read them.  And it may add TokenLearner's
     spatial position code (spatial_position) or the action bins' ordinal code (ordinal_action_code),
     which start at zero, or the place token (place_token: a fresh place head, its embedding at zero
-    unless place_embed_std says otherwise) or ego-motion (ego_motion: its output at zero), or whiten
-    the instruction embedding (text_whitening: fitted before the first step, FiLM rewritten so the
-    model computes what the checkpoint did).  And it may
+    unless place_embed_std says otherwise) or ego-motion (ego_motion: its output at zero).  And it may
     have more decoder layers (num_layers): the new blocks go on top
     with their attention output and FFN output projections at zero, so each starts as the identity
     (the residual stream passes through) and the grown model decides exactly as the checkpoint.
@@ -522,15 +520,13 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     spacing = ("history_stride", "history_ticks")
     resolution = ("output_stride",)   # the same weights on a finer or coarser map
     objectives = ("model",) if {ours["model"], theirs.get("model")} <= {"germ", "germ_no_rl"} else ()
-    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion",
-             "text_whitening")   # off there, on here
+    added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion")   # off there, on here
     if any(k not in spacing + resolution + objectives and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
                          " num_layers upwards, and spatial_position / ordinal_action_code / place_token / ego_motion"
-                         " / text_whitening"
                          " switched on may differ; germ and germ_no_rl may start from each other)")
     if "model" in diff:
         print(f"train: a {ours['model']} model from {path}'s {theirs['model']} weights (the same network)")
@@ -570,10 +566,6 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
         for k, v in objective.model.ego_embed.state_dict().items():
             state[f"ego_embed.{k}"] = v.detach().clone()
         print("train: ego-motion added to the frames' tokens, its embedding's output at zero")
-    if "text_whitening" in diff:   # identity until train() fits it, rewriting FiLM to compute the same
-        for k in ("text_mean", "text_whiten", "text_whitening_fitted"):
-            state[k] = getattr(objective.model, k).detach().clone()
-        print("train: the instruction embedding whitened (fitted on the training instructions, FiLM rewritten to match)")
     if "num_layers" in diff:
         fresh = objective.model.state_dict()
         for i in range(theirs["num_layers"], ours["num_layers"]):
@@ -691,14 +683,6 @@ def train(cfg: TrainConfig) -> Path:
     text_encoder = TextEncoder(cfg.text_cache)
     dataset = build_dataset(cfg, model_cfg)
     warm_frozen_cache(model, dataset, cfg.progress and rank == 0, cfg.frozen_cache_file if rank == 0 else None)
-    if model_cfg.text_whitening and not bool(model.text_whitening_fitted):   # a new run, not a resume
-        texts = dataset.instructions()
-        emb = text_encoder.encode(texts)
-        for m in (model, objective.target):
-            if m is not None:
-                m.fit_text_whitening(emb)
-        if rank == 0:
-            print(f"train: instruction whitening fitted on the data's {len(texts)} distinct instructions")
     from .data.dataset import collate
     groups = dataset.family_per_sample() if cfg.balance_families else None
     sampler = StepBatchSampler(np.asarray(dataset.is_demo_mask(), bool), cfg.demo_ratio, cfg.batch_size,

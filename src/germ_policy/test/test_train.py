@@ -221,35 +221,6 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     assert other.returncode != 0 and "its model config differs" in other.stderr
 
 
-def test_init_may_whiten_the_instruction_embedding_and_starts_from_the_same_policy(tmp_path, text_cache):
-    """--init RUN --set text_whitening=true: the whitening is fitted on the data's instructions before
-    the first step and FiLM rewritten, so at lr 0 the model computes what RUN's did; a resume keeps
-    the fitted whitening instead of fitting it again."""
-    from germ_policy.policies.germ.modeling_germ import load_pretrained, resolve_checkpoint
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    base = tmp_path / "base"
-    subprocess.run(trainer_cmd(base, text_cache, "--steps", "2"), check=True, env=env, capture_output=True, timeout=300)
-    white = tmp_path / "white"
-    out = subprocess.run(trainer_cmd(white, text_cache, "--steps", "2", "--init", str(base), "--lr", "0",
-                                     "--set", "text_whitening=true"),
-                         check=True, env=env, capture_output=True, text=True, timeout=300)
-    assert f"whitening fitted on the data's {EPISODES} distinct instructions" in out.stdout
-    a, b = (load_pretrained(resolve_checkpoint(r)).eval() for r in (base, white))
-    assert bool(b.text_whitening_fitted) and b.text_mean.abs().sum() > 0
-    assert not torch.equal(a.encoder.films[0].gamma.weight, b.encoder.films[0].gamma.weight)   # rewritten
-    images, _, actions = random_batch(a.config, frames=a.config.history)
-    text = TextEncoder(text_cache).encode([m["instruction"] for m in SyntheticEpisodeDataset(
-        EPISODES, seed=0, image_size=(64, 64)).meta][:2])
-    with torch.no_grad():
-        torch.testing.assert_close(b(b.frame_tokens(images, text), actions)[0],
-                                   a(a.frame_tokens(images, text), actions)[0], atol=1e-4, rtol=1e-4)
-    again = subprocess.run(trainer_cmd(white, text_cache, "--steps", "4", "--init", str(base), "--lr", "0",
-                                       "--set", "text_whitening=true", "--resume"),
-                           check=True, env=env, capture_output=True, text=True, timeout=300)
-    assert "whitening fitted" not in again.stdout
-    assert torch.equal(load_pretrained(resolve_checkpoint(white)).text_mean, b.text_mean)
-
-
 def test_keyframe_weight_weighs_the_flagged_steps():
     """--keyframe-weight K: flagged samples count K times in the batch mean; none flagged = plain mean."""
     torch.manual_seed(0)

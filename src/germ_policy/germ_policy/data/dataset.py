@@ -391,10 +391,6 @@ class EpisodeDataset(Dataset):
         """Per sample: the task family of its episode (str)."""
         return self._per_sample([str(e.meta.get("family", "")) for e in self.episodes])
 
-    def instructions(self) -> list[str]:
-        """The episodes' distinct instructions, sorted."""
-        return sorted({str(e.meta.get("instruction", "")) for e in self.episodes} - {""})
-
     def episode_frames(self, ep: int, mirrored: bool = False) -> np.ndarray:
         """All step frames [T, H, W, 3] uint8 of episode ``ep`` (decoded once, then cached)."""
         frames = self._decode(ep).step_frames

@@ -74,9 +74,6 @@ class GermConfig:
     spatial_position: bool = False            # a learnt code per feature-map place, added before
                                               # TokenLearner (which otherwise forgets where things are)
     text_dim: int = 384                       # all-MiniLM-L6-v2 sentence embedding
-    text_whitening: bool = False              # FiLM reads the embedding centred and whitened (ZCA,
-                                              # shrunk) on the training instructions: in the raw one
-                                              # two colours differ by cosine ~0.94 (GermModel)
     # --- decoder ---
     d_model: int = 128
     num_layers: int = 4

@@ -24,7 +24,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import os
 import shutil
 from collections import OrderedDict
@@ -193,15 +192,6 @@ class GermModel(nn.Module):
         self.encoder.net._global_params = self.encoder.net._global_params._replace(
             drop_connect_rate=c.drop_connect_rate)
         grid = self.encoder.feature_grid(c.text_dim) if c.spatial_position else None
-        # Instruction whitening: the sentence embeddings of two instructions that differ in one colour
-        # word have cosine ~0.94 (a shape word ~0.83, a rephrasing ~0.86), and the checkpoint's grounding
-        # head places a "blue cylinder" where a green one stands.  FiLM is linear in its input, so the
-        # whitened input changes nothing it could represent, only how far a gradient step moves the
-        # few directions that tell the words apart.  Identity until fit_text_whitening.
-        if c.text_whitening:
-            self.register_buffer("text_mean", torch.zeros(c.text_dim))
-            self.register_buffer("text_whiten", torch.eye(c.text_dim))
-            self.register_buffer("text_whitening_fitted", torch.zeros((), dtype=torch.bool))
         self.token_learner = TokenLearner(c.d_model, c.tokens_per_image, c.token_learner_hidden, grid)
         self.start_token = nn.Parameter(torch.zeros(c.d_model))
         # Input embedding of "dim i took bin b" for dims 0..D-2 (the last dim is never an input).
@@ -256,8 +246,6 @@ class GermModel(nn.Module):
             raise ValueError(f"frames must be uint8 [B, F, H, W, 3], got {frames.dtype} {tuple(frames.shape)}")
         if text.ndim != 2 or text.shape != (frames.shape[0], self.config.text_dim):
             raise ValueError(f"text must be [B={frames.shape[0]}, {self.config.text_dim}], got {tuple(text.shape)}")
-        if self.config.text_whitening:
-            text = (text - self.text_mean) @ self.text_whiten
         B, F = frames.shape[:2]
         flat = frames.reshape(B * F, *frames.shape[2:])
         if self.frozen_cache is not None:
@@ -267,39 +255,6 @@ class GermModel(nn.Module):
             feats = self.encoder.frozen_features(flat)
         fmap = self.encoder.forward_from_frozen(feats, text.repeat_interleave(F, dim=0))
         return self.token_learner(fmap).view(B, F, self.config.tokens_per_image, self.config.d_model)
-
-    @torch.no_grad()
-    def fit_text_whitening(self, embeddings: torch.Tensor, shrink: float = 1.0) -> None:
-        """Fit the instruction whitening on ``embeddings`` [N, text_dim] (the training data's distinct
-        instructions) and rewrite every FiLM layer so that the model computes exactly what it did.
-
-        P = (C + eps I)^-1/2 with C the embeddings' covariance and eps = ``shrink`` x its mean
-        eigenvalue: directions with far less variance than that (wording noise) are not blown up.
-        FiLM's y = W e + b becomes y = (W P^-1) z + (b + W mean) with z = P (e - mean).  Once only:
-        the fitted whitening is saved with the weights and a fine-tune keeps it."""
-        if not self.config.text_whitening:
-            raise ValueError("fit_text_whitening needs a model built with text_whitening=True")
-        if bool(self.text_whitening_fitted):
-            raise ValueError("the instruction whitening is already fitted (it is saved with the weights)")
-        e = torch.as_tensor(embeddings, dtype=torch.float64, device=self.text_mean.device)
-        if e.ndim != 2 or e.shape[1] != self.config.text_dim or len(e) < 2:
-            raise ValueError(f"embeddings must be [N >= 2, {self.config.text_dim}], got {tuple(e.shape)}")
-        if not (math.isfinite(shrink) and shrink > 0):
-            raise ValueError(f"shrink must be > 0, got {shrink}")
-        mean = e.mean(0)
-        evals, evecs = torch.linalg.eigh(torch.cov((e - mean).T))
-        evals = evals.clamp_min(0.0)
-        eps = max(shrink * float(evals.mean()), 1e-12)
-        whiten = evecs @ torch.diag((evals + eps).rsqrt()) @ evecs.T          # symmetric
-        unwhiten = evecs @ torch.diag((evals + eps).sqrt()) @ evecs.T
-        for film in self.encoder.films:
-            for lin in (film.gamma, film.beta):
-                w = lin.weight.double()
-                lin.bias.add_((w @ mean).to(lin.bias.dtype))
-                lin.weight.copy_((w @ unwhiten).to(lin.weight.dtype))
-        self.text_mean.copy_(mean.to(self.text_mean.dtype))
-        self.text_whiten.copy_(whiten.to(self.text_whiten.dtype))
-        self.text_whitening_fitted.fill_(True)
 
     def add_ego_motion(self, tokens: torch.Tensor, poses: torch.Tensor | None) -> torch.Tensor:
         """Tokens [B, F, S, d] of one state's frames + the robot's odometry poses then [B, F, 3]
