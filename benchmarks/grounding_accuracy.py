@@ -20,13 +20,12 @@ from collections import defaultdict
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file
 from tqdm import tqdm
 
 from germ_policy.data.dataset import EpisodeDataset
 from germ_policy.data.grounding_labels import PLACES, UNKNOWN
 from germ_policy.modules.text_encoder import TextEncoder
-from germ_policy.policies.germ.modeling_germ import load_pretrained, resolve_checkpoint
+from germ_policy.train import load_place_head
 
 
 def main() -> None:
@@ -36,17 +35,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
-    ckpt = resolve_checkpoint(a.run)
-    model = load_pretrained(ckpt).eval()
-    if model.config.place_token:             # the model's own place head
-        head = model.place_head
-    else:
-        head_file = ckpt.parent / "grounding_head.safetensors"
-        if not head_file.is_file():
-            raise SystemExit(f"{a.run}: no grounding_head.safetensors beside {ckpt} (trained without --grounding-weight?)")
-        state = load_file(str(head_file))
-        head = torch.nn.Linear(state["weight"].shape[1], state["weight"].shape[0])
-        head.load_state_dict(state)
+    model, head = load_place_head(a.run)
     h = model.config.image_size[0]
     ds = EpisodeDataset(a.data or ["bags/germ_v3/heldout"], history=1, target_places=True, image_size=h)
     text = TextEncoder()

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 from tqdm import tqdm
 
 from germ_policy.data.grounding_labels import named_others, place_classes
+from germ_policy.train import load_place_head
 
 FAMILIES = ("go_to", "go_avoid", "distinguish", "go_through")
 CENTRE = 2
@@ -81,22 +81,6 @@ def render_queries(n_scenes: int, seed0: int, rng: random.Random):
     return np.stack(frames), queries
 
 
-def place_head(run: str):
-    """(model, head) of a training run or checkpoint trained with the grounding loss."""
-    from germ_policy.policies.germ.modeling_germ import load_pretrained, resolve_checkpoint
-    ckpt = resolve_checkpoint(run)
-    model = load_pretrained(ckpt).eval()
-    if model.config.place_token:
-        return model, model.place_head
-    head_file = ckpt.parent / "grounding_head.safetensors"
-    if not head_file.is_file():
-        raise SystemExit(f"{run}: no grounding_head.safetensors beside {ckpt} (trained without --grounding-weight?)")
-    state = load_file(str(head_file))
-    head = torch.nn.Linear(state["weight"].shape[1], state["weight"].shape[0])
-    head.load_state_dict(state)
-    return model, head
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--runs", nargs="+", required=True, help="training runs (their grounding head is read)")
@@ -114,7 +98,7 @@ def main() -> None:
     kinds = ("faced", "same colour", "same shape", "other", "letter")
     figures, table = {}, []
     for run in a.runs:
-        model, head = place_head(run)
+        model, head = load_place_head(run)
         counts = defaultdict(lambda: [0, 0])          # kind -> [hits, queries]
         with torch.no_grad():
             for k in tqdm(range(0, len(queries), 64), desc=Path(run).name, unit="batch"):

@@ -423,6 +423,22 @@ def _saved_parts(objective: TrainingObjective) -> list[tuple[nn.Module | None, s
             (objective.pass_head, "pass_head.safetensors")]
 
 
+def load_place_head(run: str | Path) -> tuple[GermModel, nn.Module]:
+    """(model, place head) of a run trained with the grounding loss: the model's own place head
+    (place_token), else the grounding head saved beside its latest checkpoint.  For benchmarks."""
+    ckpt = resolve_checkpoint(run)
+    model = load_pretrained(ckpt).eval()
+    if model.config.place_token:
+        return model, model.place_head
+    head_file = ckpt.parent / "grounding_head.safetensors"
+    if not head_file.is_file():
+        raise SystemExit(f"{run}: no grounding_head.safetensors beside {ckpt} (trained without --grounding-weight?)")
+    state = load_file(str(head_file))
+    head = nn.Linear(state["weight"].shape[1], state["weight"].shape[0])
+    head.load_state_dict(state)
+    return model, head.eval()
+
+
 def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: torch.optim.Optimizer,
                     cfg: TrainConfig, keep: int) -> Path:
     name = f"step_{step:07d}"

@@ -520,6 +520,9 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
     ckpt = run / json.loads((run / "latest.json").read_text())["checkpoint"]
     head = load_file(str(ckpt / "grounding_head.safetensors"))
     assert head["weight"].shape == (4, SMALL["tokens_per_image"] * SMALL["d_model"])
+    from germ_policy.train import load_place_head
+    _, loaded = load_place_head(run)                 # what the grounding benchmarks read
+    assert torch.equal(loaded.weight, head["weight"])
     passing = load_file(str(ckpt / "pass_head.safetensors"))
     assert passing["weight"].shape == (3, small_config("rt1").history * SMALL["tokens_per_image"] * SMALL["d_model"])
     assert not {"grounding_head.weight", "pass_head.weight"} & set(final_weights(run))   # not part of the policy
@@ -532,6 +535,10 @@ def test_grounding_loss_trains_a_head_on_the_image_tokens_and_resumes(tmp_path, 
         synthetic = subprocess.run(trainer_cmd(tmp_path / "syn", text_cache, "--grounding-weight", "1", flag, "1"), env=env,
                                    capture_output=True, text=True, timeout=300)
         assert synthetic.returncode != 0 and "need episode bags" in synthetic.stderr
+    plain = tmp_path / "plain"
+    subprocess.run(trainer_cmd(plain, text_cache, "--steps", "1"), check=True, env=env, capture_output=True, timeout=300)
+    with pytest.raises(SystemExit, match="no grounding_head"):
+        load_place_head(plain)
 
 
 def test_swap_grounding_trains_from_bags_and_needs_the_grounding_loss(tmp_path, text_cache):
