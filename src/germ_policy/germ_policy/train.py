@@ -158,8 +158,8 @@ class TrainConfig:
 def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
     if cfg.synthetic_episodes > 0:
         if cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.swap_grounding_weight > 0:
-            raise SystemExit("train: --grounding-weight, --swap-grounding-weight and --pass-weight need episode bags (the synthetic toy "
-                             "data has no scenes)")
+            raise SystemExit("train: --grounding-weight, --swap-grounding-weight and --pass-weight need episode "
+                             "bags (the synthetic toy data has no scenes)")
         if cfg.balance_families or cfg.mirror:
             raise SystemExit("train: --balance-families and --mirror need episode bags (the synthetic toy data "
                              "has no families)")
