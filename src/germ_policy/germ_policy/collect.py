@@ -20,7 +20,9 @@ from the live graph.  Drivers:
 
 Episode ``i`` of a collection has seed ``--seed + i`` and family
 ``families[i % len(families)]``, so a run is reproducible and ``--shard I/N``
-(episodes with ``i % N == I``) splits it across machines.  Finished bags are
+(episodes with ``i % N == I``) splits it across machines; ``--drop-families F``
+leaves F's episodes out and keeps the others exactly as the whole plan has them
+(a dataset whose F episodes a training run would filter out anyway).  Finished bags are
 skipped, so re-running a killed collection resumes it.  An expert episode
 that fails is stored with source ``auto``: it is no demonstration.
 
@@ -79,6 +81,7 @@ class CollectConfig:
     """One collection run; every field is a command-line option."""
 
     families: tuple[str, ...] = ("go_to", "go_avoid", "stop", "distinguish", "go_through")
+    drop_families: tuple[str, ...] = ()  # planned episodes of these families are not collected
     episodes: int = 10                 # in the whole collection (all shards)
     workers: int = 2                   # processes; 1 = in this process
     seed: int = 0                      # episode i uses seed + i
@@ -115,6 +118,11 @@ class CollectConfig:
         bad = [f for f in self.families if f not in FAMILIES]
         if bad or not self.families:
             raise ValueError(f"unknown task families {bad}; choose from {', '.join(FAMILIES)}")
+        bad = [f for f in self.drop_families if f not in FAMILIES]
+        if bad:
+            raise ValueError(f"unknown task families to drop {bad}; choose from {', '.join(FAMILIES)}")
+        if set(self.families) <= set(self.drop_families):
+            raise ValueError(f"--drop-families {','.join(self.drop_families)} leaves none of {','.join(self.families)}")
         if self.driver not in DRIVERS:
             raise ValueError(f"driver must be one of {DRIVERS}, got {self.driver!r}")
         if self.driver in ("policy", "dagger") and not self.policy:
@@ -175,7 +183,8 @@ class Job:
 def plan(cfg: CollectConfig) -> list[Job]:
     """This shard's episodes of the collection."""
     i, n = cfg.shard
-    return [Job(k, cfg.families[k % len(cfg.families)], cfg.seed + k) for k in range(i, cfg.episodes, n)]
+    jobs = [Job(k, cfg.families[k % len(cfg.families)], cfg.seed + k) for k in range(i, cfg.episodes, n)]
+    return [j for j in jobs if j.family not in cfg.drop_families]  # the others keep their index, seed, gait
 
 
 # --------------------------------------------------------------------------- drivers
@@ -509,6 +518,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     ap.add_argument("--family", "--families", dest="families", default=",".join(d.families),
                     help="task family or comma-separated families (default: all five)")
+    ap.add_argument("--drop-families", default="", metavar="FAMILIES",
+                    help="comma-separated families whose planned episodes are left out; the others are "
+                         "the same episodes as without it")
     ap.add_argument("--episodes", type=int, default=d.episodes, help="episodes in the whole collection")
     ap.add_argument("--workers", type=int, default=d.workers, help="worker processes (1 = in-process)")
     ap.add_argument("--seed", type=int, default=d.seed, help="episode i gets seed SEED+i")
@@ -559,7 +571,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     if a.dart_delay < 0:
         ap.error(f"--dart-delay must be >= 0, got {a.dart_delay}")
     dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
-    return replace(d, dart=dart, families=families, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
+    drop = tuple(f.strip() for f in a.drop_families.split(",") if f.strip())
+    return replace(d, dart=dart, families=families, drop_families=drop, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
                    stop_look_s=a.stop_look, avoid_margin=a.avoid_margin,

@@ -30,6 +30,16 @@ def test_shards_partition_the_collection():
     assert len({j.episode_id for j in full}) == 11  # unique bag names
 
 
+def test_dropped_families_leave_the_other_episodes_as_planned():
+    cfg = CollectConfig(episodes=12, seed=100, families=("go_to", "go_avoid", "stop"), gaits=("trotting", "bounding"))
+    kept = plan(replace(cfg, drop_families=("go_avoid",)))
+    assert kept == [j for j in plan(cfg) if j.family != "go_avoid"] and len(kept) == 8
+    with pytest.raises(ValueError, match="leaves none"):
+        replace(cfg, families=("go_avoid",), drop_families=("go_avoid",)).check()
+    with pytest.raises(ValueError, match="unknown task families to drop"):
+        replace(cfg, drop_families=("go_avoidd",)).check()
+
+
 def test_same_seed_gives_the_same_episode(tmp_path):
     runs = []
     for name in ("a", "b"):
