@@ -7,15 +7,19 @@
 #   3. 1500 training steps (the frozen-feature cache fills on the way);
 #   4. `germ eval` on the 100 episodes of eval/seen_1m and `germ compare` against them.
 # Every stage resumes when run again (collection skips finished episodes, training --resume,
-# evaluation is redone).  About 2.5 h on 2 cores: collection ~1.5 h, training ~25 min with
-# both threads, evaluation ~15 min.  Usage: checkpoints/germ_tiny/reproduce.sh [OUT]
-# (default runs/repro; bags go under bags/v28 and bags/v40, shared with other runs).
+# evaluation is redone).  About 2 h on 2 cores (forty-third session, AMD EPYC): setup 2 min,
+# collection 42 min, frozen-feature caching 18 min, training 35-45 min, evaluation 7 min.
+# Its weights need not equal the committed ones (the forty-third session's run, with 2 threads
+# on another CPU, made 55 % of the 100 against 59 %, within chance; docs/results.md): expect the
+# committed evaluation's level, not each of its episodes.
+# Usage: checkpoints/germ_tiny/reproduce.sh [OUT] (default runs/repro; bags go under bags/v28
+# and bags/v40, shared with other runs); THREADS (default 1, as the recorded run), WORKERS.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
 OUT="${1:-runs/repro}"
 WORKERS="${WORKERS:-2}"
-THREADS="${THREADS:-2}"
+THREADS="${THREADS:-1}"
 germ() { "$ROOT/germ" "$@"; }
 
 echo "== 1. data"
