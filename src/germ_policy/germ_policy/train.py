@@ -136,6 +136,8 @@ class TrainConfig:
                                        # from the whole image history's tokens (0 = off)
     keyframe_weight: float = 1.0       # loss weight of the steps that start or end a turn on the spot,
                                        # against the copycat problem (1 = off; data/dataset.py "keyframe")
+    sidestep_keyframes: bool = False   # keyframes also where a sidestep starts, ends or changes side (the
+                                       # stop ball's side is decided there; the head fitted it at chance)
     bc_weight: float = 0.0             # Q models: + this x cross-entropy of the demonstrations' bins over
                                        # the Q-logits (0 = off, the paper's objective): TD regression
                                        # separates similar states' actions weakly (rl/imitation_loss.py)
@@ -188,7 +190,8 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                           target_places=cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only,
                           named_others=cfg.swap_grounding_weight > 0,
                           ego_motion=model_cfg.ego_motion,
-                          mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only)
+                          mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only,
+                          sidestep_keyframes=cfg.sidestep_keyframes)
 
 
 @torch.no_grad()
@@ -470,7 +473,7 @@ RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", 
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
                 "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "velocity_grid",
                 "target_tau", "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "swap_grounding_weight",
-                "pass_weight", "keyframe_weight", "bc_weight",
+                "pass_weight", "keyframe_weight", "sidestep_keyframes", "bc_weight",
                 "seed", "init")
 
 
@@ -805,6 +808,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
                    help="Q models' TD and conservative terms: mse (the paper's) or bce (sigmoid cross-entropy)")
     p.add_argument("--velocity-grid", action="store_true",
                    help="train on the data's vx / vy / wz snapped to steps of 0.1 m/s, 0.1 m/s, 0.15 rad/s")
+    p.add_argument("--sidestep-keyframes", action="store_true",
+                   help="with --keyframe-weight: also weigh the steps where a sidestep starts, ends or changes side")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--text-cache", default=None)
     p.add_argument("--frozen-cache", default=None, metavar="FILE",
@@ -832,6 +837,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error(str(exc))
     if a.bc_weight < 0:
         p.error("--bc-weight must be >= 0")
+    if a.sidestep_keyframes and a.keyframe_weight == 1.0:
+        p.error("--sidestep-keyframes marks keyframes; give them a --keyframe-weight other than 1")
     mirror = [f.strip() for f in a.mirror.split(",") if f.strip()]
     if a.mirror_in_view_only and not mirror:
         p.error("--mirror-in-view-only needs --mirror")
@@ -855,7 +862,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, td_loss=a.td_loss, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,
-        velocity_grid=a.velocity_grid,
+        velocity_grid=a.velocity_grid, sidestep_keyframes=a.sidestep_keyframes,
         **{k: getattr(a, k) for k in _INT_OPTIONS + _FLOAT_OPTIONS})
     return cfg
 

@@ -63,6 +63,19 @@ def test_keyframes_are_where_a_turn_on_the_spot_starts_or_ends():
     assert keyframes(cmds).tolist() == [False, True, False, True, False, True, False, False]
 
 
+def test_sidestep_keyframes_add_where_the_sidestep_side_changes():
+    from low_level_ctrl import command_space as cs
+    cmds = np.zeros((9, cs.DIM))
+    i = cs.INDEX
+    cmds[2:4, i["vy"]] = 0.4                     # steps 2-3 step left...
+    cmds[4:6, i["vy"]] = -0.4                    # ...4-5 right (a change of side)
+    cmds[6, i["vy"]] = 0.05                      # step 6 drifts below the walking threshold: no sidestep
+    cmds[7, i["wz"]] = 0.8                       # step 7 turns on the spot
+    cmds[8, [i["vy"], i["terminate"]]] = 0.4, 1.0  # the terminate step is never a keyframe
+    assert keyframes(cmds).tolist() == [False] * 7 + [True, False]      # the turns only, as before
+    assert keyframes(cmds, sidesteps=True).tolist() == [False, False, True, False, True, False, True, True, False]
+
+
 def test_images_next_is_the_state_at_t_plus_1(folder):
     ds = EpisodeDataset(folder, progress=False)
     for i in range(len(ds) - 1):

@@ -126,6 +126,9 @@ def test_cli_rejects_bad_options(tmp_path):
     with pytest.raises(SystemExit):
         parse_args(["--model", "rt1", "--mc-mix", "0.5"])   # imitation has no TD target
     assert parse_args(["--mc-mix", "0.5"]).mc_mix == 0.5 and TrainConfig().mc_mix == 0.0
+    with pytest.raises(SystemExit):
+        parse_args(["--sidestep-keyframes"])                 # flags keyframes that weigh nothing
+    assert parse_args(["--sidestep-keyframes", "--keyframe-weight", "10"]).sidestep_keyframes
     cfg = parse_args(["--data", "a", "--data", "b", "--set", "d_model=64", "--demo-ratio", "-1", "--cache-episodes", "4000"])
     assert cfg.data == ["a", "b"] and cfg.model_overrides == {"d_model": 64} and cfg.demo_ratio is None
     assert cfg.cache_episodes == 4000

@@ -38,7 +38,9 @@ skipped; they never stop a training run.
     keyframe    bool: the command starts or ends a turn on the spot (the previous step's
                 did the opposite) and does not terminate: where the search for the target
                 ends, the one step a policy that copies its own past motion gets wrong
-                (train.py's keyframe_weight)
+                (train.py's keyframe_weight); with ``sidestep_keyframes=True`` also the steps
+                where a sidestep starts, ends or changes side (stop's interception: the side
+                the ball will pass is read from the frames at that one step)
 
 A bag with expert labels (/expert_command, from ``collect --driver dagger``)
 trains on those labels instead of the executed commands, and counts as a
@@ -82,7 +84,8 @@ from germ_policy.data import grounding_labels, mirror
 from germ_policy.data.episode_bag import (
     PARTIAL_DIR, BagError, EpisodeBagReader, EpisodeMeta, list_episode_bags)
 from germ_policy.policies.germ.configuration_germ import check_history_ticks
-from quard_sim.tasks.episode_trace import turning_on_the_spot
+from low_level_ctrl import command_space as cs
+from quard_sim.tasks.episode_trace import WALK_V, turning_on_the_spot
 from quard_sim.tasks.vocabulary import FAMILIES
 
 log = logging.getLogger(__name__)
@@ -112,6 +115,7 @@ class DataConfig:
     mirror_in_view_only: bool = False  # ... only where the target is in view (needs target_places); a
                                        # mirrored draw with it out of view is served as recorded
     named_others: bool = False       # add another object's instruction and place (needs target_places)
+    sidestep_keyframes: bool = False  # keyframes also where a sidestep starts, ends or changes side
     progress: bool = True            # tqdm bar while (re)indexing
 
     def check(self) -> "DataConfig":
@@ -266,13 +270,21 @@ def mc_returns(num_steps: int, reward: float, gamma: float) -> np.ndarray:
     return (reward * gamma ** np.arange(num_steps - 1, -1, -1, dtype=np.float64)).astype(np.float32)
 
 
-def keyframes(commands: np.ndarray) -> np.ndarray:
+def keyframes(commands: np.ndarray, sidesteps: bool = False) -> np.ndarray:
     """bool [T]: step t turns on the spot and step t-1 did not, or the other way round; not the
     terminate step (16 % of the expert's flips are its last alignment turn before it; weighted,
-    they taught "terminate after a turn" and the policy stopped while still searching)."""
-    spin = turning_on_the_spot(commands)
-    terminate = np.asarray(commands)[:, action_tokenizer.TERMINATE] >= 0.5
-    return np.concatenate([[False], spin[1:] != spin[:-1]]) & ~terminate
+    they taught "terminate after a turn" and the policy stopped while still searching).
+    With ``sidesteps``, also where the sidestep's side (vy beyond the walking threshold: left,
+    right or none) differs from the step before."""
+    c = np.asarray(commands)
+    spin = turning_on_the_spot(c)
+    flips = np.concatenate([[False], spin[1:] != spin[:-1]])
+    if sidesteps:
+        vy = c[:, cs.INDEX["vy"]]
+        side = np.where(np.abs(vy) > WALK_V, np.sign(vy), 0.0)
+        flips |= np.concatenate([[False], side[1:] != side[:-1]])
+    terminate = c[:, action_tokenizer.TERMINATE] >= 0.5
+    return flips & ~terminate
 
 
 def step_frame_windows(num_steps: int, history: int, stride: int = 1) -> np.ndarray:
@@ -444,7 +456,7 @@ class EpisodeDataset(Dataset):
             mirrored = action_tokenizer.encode(mirror.mirror_commands(commands))
         dec = _Decoded(step_frames=frames, actions=action_tokenizer.encode(commands),
                        mc_return=mc_returns(len(commands), reward, self.cfg.gamma),
-                       keyframe=keyframes(commands), places=places, passes=passes,
+                       keyframe=keyframes(commands, self.cfg.sidestep_keyframes), places=places, passes=passes,
                        mirrored_actions=mirrored, poses=poses, others=others)
         self._cache[ep] = dec
         if self.cfg.cache_episodes is not None and len(self._cache) > self.cfg.cache_episodes:
