@@ -11,6 +11,10 @@
    policy runs them when it decodes on CPU (NumPy, policies/germ/numpy_decode.py).
    Also, without a goal, one training step of the layer alone (train mode,
    forward + backward) at 256 tokens.
+   And the matmul floor at 256 tokens under each GEMM library this machine has (MKL through
+   torch, MKL with pre-packed weights, oneDNN with its own weight layout, OpenBLAS through
+   NumPy), each against the dense FFN's matmuls in the same library: whether another library
+   makes ~64-row GEMMs cheaper per flop than 256-row ones.
 2. Tiny preset training throughput (samples/s, batch 16, --train-threads, default 2) of `germ`
    (MoE + Q-learning: online + EMA target network) and `rt1` (dense +
    imitation) on synthetic 128 px episodes, frozen-feature cache warm.
@@ -129,6 +133,79 @@ def matmuls_only(moe: SparseMoE, dense: DenseFFN, x: torch.Tensor):
     return experts_mm, one_expert_mm, dense_mm
 
 
+def gemm_libraries(rounds: int) -> dict:
+    """Paper width, 256 tokens routed as in bench_layers: the 2E expert matmuls on their grouped
+    rows against the dense FFN's 2, without bias or GELU, in each library.  A library this
+    build lacks prints n/a."""
+    import numpy as np
+    d, h = 512, 896
+    torch.manual_seed(0)
+    moe = SparseMoE(d, h, num_experts=8, top_k=2).eval()
+    with torch.no_grad():
+        moe.w_gate.normal_()
+    x = torch.randn(256, d)
+    with torch.no_grad():
+        r = moe.route(x, with_probs=False)
+    counts = torch.bincount(r.experts.flatten(), minlength=moe.num_experts).tolist()
+    xs = x[r.experts.flatten().argsort(stable=True) // moe.top_k]
+    w1 = [w.detach().clone() for w in moe.w1]                 # [in, out] each
+    w2 = [w.detach().clone() for w in moe.w2]
+    dw1, dw2 = torch.cat(w1, 1)[:, :2 * h].clone(), torch.cat(w2, 0)[:2 * h].clone()  # a dense FFN's shapes
+    groups = xs.split(counts)
+
+    def pair(mm, prep):
+        """(dense, experts) callables: mm(rows, prepared weight) in one library."""
+        p1, p2 = prep(dw1, len(x)), prep(dw2, len(x))
+        e1, e2 = [prep(w, len(g)) for w, g in zip(w1, groups)], [prep(w, len(g)) for w, g in zip(w2, groups)]
+        xd, xg = prep.rows(x), [prep.rows(g) for g in groups]
+        return (lambda: mm(mm(xd, p1), p2),
+                lambda: [mm(mm(g, a), b) for g, a, b in zip(xg, e1, e2)])
+
+    class Same:  # weights and rows as they are; prep(w, rows it will multiply)
+        def __call__(self, w, n): return w
+        def rows(self, t): return t
+
+    class Transposed(Same):  # [out, in], as nn.Linear stores them
+        def __call__(self, w, n): return w.T.contiguous()
+
+    class Numpy(Same):
+        def __call__(self, w, n): return w.numpy()
+        def rows(self, t): return t.numpy()
+
+    class MklPacked(Same):  # MKL's packed-GEMM format, packed for the row count it meets
+        def __call__(self, w, n):
+            wt = w.T.contiguous()
+            return wt, torch.ops.mkl._mkl_reorder_linear_weight(wt, n)
+
+    class OneDnn(Same):
+        def __call__(self, w, n): return w.T.contiguous().to_mkldnn()
+
+    zero_bias = {n: torch.zeros(n) for n in (d, h, 2 * h)}
+    libraries = {
+        "mkl_addmm": (torch.mm, Same()),
+        "mkl_linear": (lambda a, w: torch.nn.functional.linear(a, w), Transposed()),
+        "mkl_packed": (lambda a, w: torch.ops.mkl._mkl_linear(a, w[1], w[0], zero_bias[w[0].shape[0]], a.shape[0]),
+                       MklPacked()),
+        "onednn": (lambda a, w: torch.ops.mkldnn._linear_pointwise(a, w, None, "none", [], ""), OneDnn()),
+        "openblas_numpy": (np.matmul, Numpy()),
+    }
+    out = {}
+    print(f"\n{'GEMM library (256 tok)':<22} {'experts_ms':>10} {'dense_ms':>9} {'ratio':>7}")
+    for name, (mm, prep) in libraries.items():
+        try:
+            fns = pair(mm, prep)
+            for f in fns:
+                f()
+        except (RuntimeError, AttributeError, NotImplementedError) as exc:
+            print(f"{name:<22} {'n/a':>10} ({type(exc).__name__})")
+            continue
+        te, td = best_times(fns[::-1], 1, rounds)
+        out[f"paper_256tok_matmuls_{name}_ratio_x"] = round(te / td, 3)
+        out[f"paper_256tok_matmuls_{name}_experts_ms"] = round(te * 1e3, 3)
+        print(f"{name:<22} {te * 1e3:>10.3f} {td * 1e3:>9.3f} {te / td:>6.2f}x")
+    return out
+
+
 def bench_training(steps: int, batch: int = 16, threads: int = 2) -> dict:
     from germ_policy.policies.germ.configuration_germ import GermConfig
     from germ_policy.policies.germ.modeling_germ import GermModel
@@ -175,6 +252,7 @@ def main() -> None:
     p.add_argument("--train-threads", type=int, default=2, help="torch threads of the training measurement")
     a = p.parse_args()
     figures = bench_layers(rounds=15 if a.quick else 100)
+    figures.update(gemm_libraries(rounds=10 if a.quick else 60))
     if not a.layers_only:
         figures.update(bench_training(steps=3 if a.quick else 8, threads=a.train_threads))
     print(json.dumps(figures))
