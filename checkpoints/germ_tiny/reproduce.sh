@@ -9,9 +9,10 @@
 # Every stage resumes when run again (collection skips finished episodes, training --resume,
 # evaluation is redone).  About 2 h on 2 cores (forty-third session, AMD EPYC): setup 2 min,
 # collection 42 min, frozen-feature caching 18 min, training 35-45 min, evaluation 7 min.
-# Its weights need not equal the committed ones (the forty-third session's run, with 2 threads
-# on another CPU, made 55 % of the 100 against 59 %, within chance; docs/results.md): expect the
-# committed evaluation's level, not each of its episodes.
+# Its weights need not equal the committed ones: the forty-third session's run (2 threads) made
+# 55 % of the 100 against 59 %, the forty-fourth's (this default, 1 thread, its bags and frozen
+# cache already there: 28 min of training beside another run, 7 min of evaluation) 60 %, 6 / 7
+# paired; docs/results.md.  Expect the committed evaluation's level, not each of its episodes.
 # Usage: checkpoints/germ_tiny/reproduce.sh [OUT] (default runs/repro; bags go under bags/v28
 # and bags/v40, shared with other runs); THREADS (default 1, as the recorded run), WORKERS.
 set -euo pipefail
