@@ -55,6 +55,23 @@ def best_times(fns, calls: int, rounds: int) -> list[float]:
     return best
 
 
+def routed_moe(d: int, h: int) -> SparseMoE:
+    """A seeded MoE layer with a trained-looking router: tokens spread over the experts."""
+    torch.manual_seed(0)
+    moe = SparseMoE(d, h, num_experts=8, top_k=2).eval()
+    with torch.no_grad():
+        moe.w_gate.normal_()
+    return moe
+
+
+def grouped_rows(moe: SparseMoE, x: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
+    """x's rows copied once per routing slot and sorted by expert, and each expert's row count."""
+    with torch.no_grad():
+        flat = moe.route(x, with_probs=False).experts.flatten()
+    counts = torch.bincount(flat, minlength=moe.num_experts).tolist()
+    return x[flat.argsort(stable=True) // moe.top_k], counts
+
+
 def bench_layers(rounds: int) -> dict:
     torch.set_num_threads(1)
     threadpool_limits(1, user_api="blas")  # NumPy's BLAS too: thread CPU time counts only this thread
@@ -68,10 +85,7 @@ def bench_layers(rounds: int) -> dict:
         print(f"{name:<22} {tokens:>6} {mode:<18} {tm * 1e3:>9.4f} {td * 1e3:>9.4f} {tm / td:>6.2f}x  {verdict}")
 
     for name, d, h in (("paper d512 h896", 512, 896), ("tiny d128 h128", 128, 128)):
-        torch.manual_seed(0)
-        moe = SparseMoE(d, h, num_experts=8, top_k=2).eval()
-        with torch.no_grad():
-            moe.w_gate.normal_()  # a trained-looking router: tokens spread over experts
+        moe = routed_moe(d, h)
         dense = DenseFFN(d, 2 * h).eval()  # same active parameters: k experts of width h = one of 2h
         width = name.split()[0]
         with torch.no_grad():
@@ -111,10 +125,7 @@ def matmuls_only(moe: SparseMoE, dense: DenseFFN, x: torch.Tensor):
     Also the same grouped matmuls with every group using expert 0's weights (3.7 MB at the
     paper's width, which stay in L2): the same GEMM shapes without the 4x weight bytes that
     8 experts bring.  What the real experts cost above that is moving their weights."""
-    r = moe.route(x, with_probs=False)
-    order = r.experts.flatten().argsort(stable=True)
-    counts = torch.bincount(r.experts.flatten(), minlength=moe.num_experts).tolist()
-    xs = x[order // moe.top_k]
+    xs, counts = grouped_rows(moe, x)
     h, ys = xs.new_empty(xs.shape[0], moe.w1.shape[2]), torch.empty_like(xs)
     hd, yd = x.new_empty(x.shape[0], dense.fc1.out_features), torch.empty_like(x)
 
@@ -139,15 +150,9 @@ def gemm_libraries(rounds: int) -> dict:
     build lacks prints n/a."""
     import numpy as np
     d, h = 512, 896
-    torch.manual_seed(0)
-    moe = SparseMoE(d, h, num_experts=8, top_k=2).eval()
-    with torch.no_grad():
-        moe.w_gate.normal_()
+    moe = routed_moe(d, h)
     x = torch.randn(256, d)
-    with torch.no_grad():
-        r = moe.route(x, with_probs=False)
-    counts = torch.bincount(r.experts.flatten(), minlength=moe.num_experts).tolist()
-    xs = x[r.experts.flatten().argsort(stable=True) // moe.top_k]
+    xs, counts = grouped_rows(moe, x)
     w1 = [w.detach().clone() for w in moe.w1]                 # [in, out] each
     w2 = [w.detach().clone() for w in moe.w2]
     dw1, dw2 = torch.cat(w1, 1)[:, :2 * h].clone(), torch.cat(w2, 0)[:2 * h].clone()  # a dense FFN's shapes
