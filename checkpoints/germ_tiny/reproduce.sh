@@ -9,7 +9,7 @@
 # Every stage resumes when run again (collection skips finished episodes, training --resume,
 # evaluation is redone).  About 2 h on 2 cores (forty-third session, AMD EPYC): setup 2 min,
 # collection 42 min, frozen-feature caching 18 min, training 35-45 min, evaluation 7 min; the
-# forty-fifth session's collection took 25 min (the same 2310 episodes) and the caching 12 min.
+# forty-fifth session's collection took 25 min (the same 2310 episodes), the caching 12 min with 2 threads.
 # Its weights need not equal the committed ones: the forty-third session's run (2 threads) made
 # 55 % of the 100 against 59 %, the forty-fourth's (this default, 1 thread, its bags and frozen
 # cache already there: 28 min of training beside another run, 7 min of evaluation) 60 %, 6 / 7
