@@ -69,12 +69,7 @@ def values(run: str, data: list[str], per_bucket: int, seed: int, text_encoder) 
         rows = []
         for i in idx:
             item = ds[int(i)]
-            with torch.no_grad():
-                tokens = model.frame_tokens(item["images"][None, :policy.history],
-                                            text_encoder.encode([item["instruction"]]))
-                if "poses" in item:
-                    tokens = model.add_ego_motion(tokens, item["poses"][None, :policy.history])
-                q = torch.sigmoid(model(tokens, model.to_decode_order(item["actions"][None].long()))[0][0])
+            q = torch.sigmoid(policy.sample_logits(item))
             data_bins = item["actions"].long()[order]
             data_q = q.gather(-1, data_bins[:, None]).mean().item()
             rows.append((q[0].max().item(), data_q, item["mc_return"].item()))

@@ -66,13 +66,9 @@ def scores(run: str, data: list[str], text_encoder) -> tuple[dict, dict]:
         cases = case_of(action_tokenizer.decode(bins))
         if not cases:
             continue
-        with torch.no_grad():
-            tokens = model.frame_tokens(item["images"][None, :policy.history], text_encoder.encode([item["instruction"]]))
-            if "poses" in item:
-                tokens = model.add_ego_motion(tokens, item["poses"][None, :policy.history])
-            logits, _ = model(tokens, model.to_decode_order(item["actions"][None].long()))
+        logits = policy.sample_logits(item)
         for case, d, side in cases:
-            lg = logits[0, order.index(d)]
+            lg = logits[order.index(d)]
             s = (torch.sigmoid(lg) if model.config.use_q_learning else torch.softmax(lg, -1)).numpy()
             v = values[d]
             own, other = (v * side > MOVING), (v * side < -MOVING)

@@ -134,6 +134,27 @@ def test_policy_act_returns_bins_and_a_safe_command(tmp_path, model):
         policy.act(frames, "  ")
 
 
+def test_sample_logits_teacher_force_the_samples_own_bins(model):
+    policy = GermPolicy(model, _FixedText(), numpy_decode=False)
+    rng = np.random.default_rng(1)
+    item = {"images": torch.from_numpy(rng.integers(0, 256, (7, 64, 64, 3), dtype=np.uint8)),   # + next state
+            "instruction": "Go to the red cube slowly with a trotting gait.",
+            "actions": torch.from_numpy(rng.integers(0, 256, 12))}
+    logits = policy.sample_logits(item)
+    assert logits.shape == (12, 256)
+    with torch.no_grad():
+        tokens = model.frame_tokens(item["images"][None, :6], _FixedText().encode([item["instruction"]]))
+        direct, _ = model(tokens, model.to_decode_order(item["actions"][None]))
+    torch.testing.assert_close(logits, direct[0])
+    item["images"][6] = 0                                   # the next state's frame is not read
+    torch.testing.assert_close(policy.sample_logits(item), logits)
+    order = list(model.config.action_order)
+    item["actions"][order[3]] = (item["actions"][order[3]] + 100) % 256
+    changed = policy.sample_logits(item)
+    torch.testing.assert_close(changed[:4], logits[:4])     # decode dims 0..3 do not see their own bin
+    assert (changed[4] - logits[4]).abs().max() > 1e-4      # dim 4 is conditioned on it
+
+
 class _CountingText(_FixedText):
     """Counts model loads and encodes, as the sentence encoder would do them."""
 

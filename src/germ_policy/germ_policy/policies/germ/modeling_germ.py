@@ -573,6 +573,19 @@ class GermPolicy:
         return bins, action_tokenizer.decode(bins)
 
     @torch.no_grad()
+    def sample_logits(self, item: dict) -> torch.Tensor:
+        """The head's logits [12, K] in decode order on one ``EpisodeDataset`` sample, teacher-forced
+        with the sample's own bins (Q = sigmoid of them for Q models): what the diagnostics under
+        benchmarks/ read.  The sample's extra frame (its next state) is not looked at."""
+        images = item["images"][None, :self.history].to(self.device)
+        text = self.text_encoder.encode([item["instruction"]]).to(self.device)
+        tokens = self.model.frame_tokens(images, text)
+        if "poses" in item:
+            tokens = self.model.add_ego_motion(tokens, item["poses"][None, :self.history].to(self.device))
+        actions = self.model.to_decode_order(item["actions"][None].long().to(self.device))
+        return self.model(tokens, actions)[0][0]
+
+    @torch.no_grad()
     def tokens(self, images, instruction: str) -> torch.Tensor:
         """images uint8 [history, H, W, 3] + instruction -> the frames' tokens [1, history, S, d]
         (each frame encoded once per instruction: the cache above)."""
