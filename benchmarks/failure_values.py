@@ -45,7 +45,8 @@ def pick(ds: EpisodeDataset, per_bucket: int, seed: int) -> dict[tuple[str, int]
     t = np.arange(len(ep_of)) - np.repeat(np.cumsum(steps) - steps, steps)
     to_end = steps[ep_of] - 1 - t
     demo = np.asarray(ds.is_demo_mask(), bool)
-    failed = np.array([not ds._is_demo(e) and float(e.meta.get("reward", e.reward)) <= 0 for e in ds.episodes])[ep_of]
+    reward = np.array([float(e.meta.get("reward", e.reward)) for e in ds.episodes])
+    failed = ~demo & (reward[ep_of] <= 0)
     out = {}
     for source, mask in (("demo", demo), ("failure", failed)):
         for b, (lo, hi) in enumerate(BUCKETS):
