@@ -9,7 +9,7 @@ one action dim per target-network update (12 per control step; the target networ
 the online one at ``target_tau`` per step), so after a fine-tune of a few thousand steps it
 may have reached only the last few control steps of a failure.  This teacher-forces each
 sampled step with the data's own bins and reads:
-  * value:     max over dim 0's bins of Q, the head's estimate of the state's value;
+  * value:     max of Q over the first decoded dim's bins, the head's estimate of the state's value;
   * data Q:    Q of the data's own bin, averaged over the 12 dims;
   * MC return: the episode's discounted return from that step (0 for every step of a failure);
 per source (demonstrations; failures: sub-optimal episodes with reward 0) and bucket of steps
