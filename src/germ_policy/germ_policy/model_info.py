@@ -12,7 +12,7 @@ import json
 
 import torch
 
-from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
+from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig, parse_overrides
 
 # GeRM paper, parameter table (millions): total / active.
 PAPER_TABLE = {"germ": (83.48, 39.31), "rt1": (33.50, 33.50)}
@@ -79,19 +79,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", choices=PRESETS, default="paper")
     p.add_argument("--model", choices=MODELS, action="append",
                    help="model(s) to count (repeatable; default: germ and rt1)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field as `germ train --set` does, e.g. --set d_model=256")
     p.add_argument("--json", action="store_true", help="also print one JSON object as the last line")
     a = p.parse_args(argv)
     from .policies.germ.modeling_germ import GermModel
+    try:
+        overrides = parse_overrides(a.set)
+        configs = {name: GermConfig.from_preset(a.preset, name, **{"pretrained_backbone": False, **overrides})
+                   for name in a.model or ["germ", "rt1"]}
+    except (TypeError, ValueError) as exc:
+        p.error(str(exc))
     torch.manual_seed(0)
     summary = {}
-    for name in a.model or ["germ", "rt1"]:
-        cfg = GermConfig.from_preset(a.preset, name, pretrained_backbone=False)
+    for name, cfg in configs.items():
         model = GermModel(cfg)
         rows = count_parameters(model)
         total = sum(r["total"] for r in rows)
         active = sum(r["active"] for r in rows)
         trainable = sum(r["trainable"] for r in rows)
-        print(f"\n{name} / preset {a.preset}")
+        print(f"\n{name} / preset {a.preset}" + "".join(f", {item}" for item in a.set))
         print(f"  {'component':<72} {'total':>11} {'active':>11}")
         for r in rows:
             print(f"  {r['component']:<72} {r['total'] / 1e6:>10.2f}M {r['active'] / 1e6:>10.2f}M")

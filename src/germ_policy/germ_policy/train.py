@@ -70,7 +70,7 @@ from quard_sim.tasks.vocabulary import FAMILIES
 from .action_tokenizer import snap_to_grid
 from .data.dataset import sample_weights
 from .data.mirror import MIRROR_FAMILIES
-from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig
+from .policies.germ.configuration_germ import MODELS, PRESETS, GermConfig, parse_overrides
 from .policies.germ.modeling_germ import GermModel, load_pretrained, resolve_checkpoint, save_pretrained
 from .rl.imitation_loss import demo_cross_entropy, imitation_loss
 from .rl.q_learning_loss import TD_LOSSES, q_learning_loss, q_learning_targets
@@ -818,15 +818,10 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--no-tensorboard", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    overrides = {}
-    for item in a.set:
-        if "=" not in item:
-            p.error(f"--set expects FIELD=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            overrides[k] = json.loads(v)
-        except json.JSONDecodeError:
-            overrides[k] = v
+    try:
+        overrides = parse_overrides(a.set)
+    except ValueError as exc:
+        p.error(str(exc))
     if a.demo_ratio is not None and a.demo_ratio > 1.0:
         p.error("--demo-ratio must be <= 1")
     if a.steps < 1 or a.batch_size < 1 or a.cache_episodes < 1:

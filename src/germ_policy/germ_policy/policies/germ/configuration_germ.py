@@ -169,6 +169,22 @@ class GermConfig:
         return json.dumps(self.to_dict(), indent=2)
 
 
+def parse_overrides(items) -> dict:
+    """``--set FIELD=VALUE`` items as a dict for ``GermConfig.from_preset``: each VALUE read as
+    JSON (``d_model=256``, ``spatial_position=true``), else kept as a string; ValueError
+    for an item without ``=``.  The field names are checked by ``from_preset``."""
+    overrides = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            overrides[k] = json.loads(v)
+        except json.JSONDecodeError:
+            overrides[k] = v
+    return overrides
+
+
 def check_history_ticks(ticks, history: int, stride: int) -> tuple[int, ...]:
     """``ticks`` as a tuple, or ValueError: empty, or ``history`` strictly decreasing values
     ending at 0, and then no stride (they replace it)."""
