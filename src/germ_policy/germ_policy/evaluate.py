@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
+from low_level_ctrl.command_space import FIELDS as COMMAND_FIELDS
 from tqdm import tqdm
 
 FAMILIES = ("go_to", "go_avoid", "stop", "distinguish", "go_through")
@@ -81,6 +82,8 @@ class EvalConfig:
                                            # (their values averaged per dim, policies/germ/ensemble.py)
     decide_hz: float = 5.0                 # in-process: decisions per second (a multiple of the bags' 5 Hz;
                                            # the image history stays 0.2 s apart, PolicyRuntime)
+    expert_dims: tuple[str, ...] = ()      # in-process: these command fields come from the privileged
+                                           # expert, forced into the policy's decode (GermPolicy.act)
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -189,6 +192,7 @@ def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble
 
 def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) -> dict:
     """Run one episode to its end; the policy sees the head camera exactly as in the bags."""
+    from germ_policy import action_tokenizer
     from germ_policy.policy_runtime import PolicyRuntime, RuntimeConfig
     from quard_sim.tasks.episode import Episode, EpisodeConfig
     from quard_sim.tasks.episode_trace import EpisodeTrace
@@ -224,6 +228,9 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
                                                       period=1.0 / cfg.decide_hz))
         runtime.set_instruction(scene.instruction)
+        # The expert also runs (on the true state) when it lends the policy some of its decisions.
+        oracle = Expert(scene) if cfg.expert_dims else None
+        forced_dims = [COMMAND_FIELDS.index(name) for name in cfg.expert_dims]
 
         def on_frame(t, rgb):
             if runtime.last_image_time is not None and t <= runtime.last_image_time + 1e-6:
@@ -239,7 +246,10 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             # The frame of this very tick joins the history before the decision,
             # as the collector records it (one frame per 5 Hz tick; per decision at --decide-hz).
             on_frame(world.time, world.render("head"))
-            return runtime.decide(world.time)
+            if oracle is None:
+                return runtime.decide(world.time)
+            bins = action_tokenizer.encode(oracle.act(state))
+            return runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims})
 
     trace = EpisodeTrace(scene, pixels_of=world.head_pixels_of)   # occlusion-aware "visible" too
     try:
@@ -335,7 +345,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
-            "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble),
+            "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
             "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
@@ -344,7 +354,8 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
              f"{f', bins smoothed over {2 * cfg.smooth_bins + 1}' if cfg.smooth_bins else ''}"
              f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}"
              f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}"
-             f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}, {wall_s:.0f} s wall", "",
+             f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}"
+             f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -434,6 +445,10 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--ensemble", nargs="+", default=[], metavar="CHECKPOINT",
                     help="in-process: these checkpoints decide together with --checkpoint, their per-dim "
                          "values averaged (Q for Q-learning models, probabilities for imitation ones)")
+    ap.add_argument("--expert-dims", nargs="+", default=[], metavar="FIELD", choices=COMMAND_FIELDS,
+                    help="in-process: these command fields (vx vy wz ... terminate) are the privileged "
+                         "expert's, forced into the policy's greedy decode so that the other dims are "
+                         "conditioned on them: how much of a family's failure one decision explains")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -451,6 +466,8 @@ def parse_args(argv) -> EvalConfig:
                  "(through the graph: policy_node's rate_hz)")
     if a.ensemble and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1):
         ap.error("--ensemble is for in-process policy runs with greedy decoding")
+    if a.expert_dims and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1 or a.ensemble):
+        ap.error("--expert-dims is for in-process policy runs with greedy decoding (one checkpoint)")
     if a.ros_rtf < 0:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
@@ -465,7 +482,7 @@ def parse_args(argv) -> EvalConfig:
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
-                      ensemble=tuple(a.ensemble))
+                      ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)))
 
 
 def main(argv=None) -> int:

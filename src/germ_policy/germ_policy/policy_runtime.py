@@ -205,8 +205,9 @@ class PolicyRuntime:
         self.pose, self.pose_time = pose, t
         return None
 
-    def decide(self, t: float) -> np.ndarray:
-        """The command to publish at time ``t`` (sets ``last_reason`` when standing)."""
+    def decide(self, t: float, forced: dict[int, int] | None = None) -> np.ndarray:
+        """The command to publish at time ``t`` (sets ``last_reason`` when standing).
+        ``forced`` {command dim: bin} goes to the policy's ``act`` (``germ eval --expert-dims``)."""
         if not self.instruction:
             self.last_reason = "no instruction"
         elif self.episode_over:
@@ -224,10 +225,11 @@ class PolicyRuntime:
         else:
             self.last_reason = ""
             frames = self.frames.push(self.latest)
+            extra = {"forced": forced} if forced else {}
             if self.ego_motion:
-                _, vec = self.policy.act(frames, self.instruction, poses=self.poses.push(self.latest_pose))
+                _, vec = self.policy.act(frames, self.instruction, poses=self.poses.push(self.latest_pose), **extra)
             else:
-                _, vec = self.policy.act(frames, self.instruction)
+                _, vec = self.policy.act(frames, self.instruction, **extra)
             vec = cs.clamp(vec)
             self.terminated = bool(vec[cs.INDEX["terminate"]] >= 0.5)
             return vec

@@ -251,3 +251,50 @@ def test_an_ego_motion_policy_gets_the_simulators_pose_at_each_history_frame(tmp
     for prev, cur in zip(seen, seen[1:]):
         assert np.array_equal(cur[:-1], prev[1:])                # one pose per frame, shifting with it
     assert np.abs(seen[-1][-1, :2] - seen[0][-1, :2]).max() > 1e-4   # the robot moved: odometry follows
+
+
+def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(tmp_path, monkeypatch):
+    import torch
+
+    from _germ_testing import never_terminates, small_config
+    from germ_policy import action_tokenizer
+    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+    from low_level_ctrl import command_space as cs
+    from quard_sim.tasks.expert import Expert
+
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
+                           tmp_path / "ckpt")
+    expert_cmds, decisions = [], []
+    expert_act, policy_act = Expert.act, GermPolicy.act
+    monkeypatch.setattr(Expert, "act", lambda self, state: expert_cmds.append(expert_act(self, state)) or expert_cmds[-1])
+
+    def spy(self, images, instruction, poses=None, forced=None):
+        out = policy_act(self, images, instruction, forced=forced)
+        decisions.append((forced, out[0]))
+        return out
+
+    monkeypatch.setattr(GermPolicy, "act", spy)
+    ev._DRIVER.clear()
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "stop", "seed": 4, "timeout": 1.5}) + "\n")
+    cfg = ev.parse_args(["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0",
+                         "--out", str(tmp_path / "out"), "--expert-dims", "vy", "wz", "vy"])
+    assert cfg.expert_dims == ("vy", "wz")
+    ev.evaluate(cfg, progress=False)
+    assert len(decisions) >= 5 and len(expert_cmds) == len(decisions)   # the expert runs at every decision
+    vy, wz = cs.INDEX["vy"], cs.INDEX["wz"]
+    for cmd, (forced, bins) in zip(expert_cmds, decisions):
+        want = action_tokenizer.encode(cmd)
+        assert forced == {vy: want[vy], wz: want[wz]}
+        assert (bins[vy], bins[wz]) == (want[vy], want[wz])
+    assert any(b[wz] != action_tokenizer.encode(cs.stand())[wz] for _, b in decisions)   # the search turn
+    report = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert report["expert_dims"] == ["vy", "wz"]
+    assert "the expert deciding vy wz" in (tmp_path / "out" / "results.md").read_text()
+    for bad in (["--expert-dims", "speed"], ["--expert-dims", "vy", "--ros"], ["--expert-dims", "vy", "--beam-width", "2"],
+                ["--expert-dims", "vy", "--ensemble", "d"]):
+        with pytest.raises(SystemExit):
+            ev.parse_args(["--checkpoint", "c", *bad])
+    with pytest.raises(SystemExit):
+        ev.parse_args(["--driver", "expert", "--expert-dims", "vy"])

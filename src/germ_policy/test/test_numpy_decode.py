@@ -115,3 +115,47 @@ def test_concurrent_decodes_do_not_share_a_kv_cache():
     for t in threads:
         t.join()
     assert errors == []
+
+
+def test_forced_bins_are_decoded_as_given_and_condition_only_the_later_dims():
+    """``germ eval --expert-dims``: a forced dim holds its bin, the dims before it are decided as
+    without it, and the dims after it are decided on it (both decode paths agree)."""
+    torch.manual_seed(0)
+    model = trained_looking(GermModel(small_config("germ")).eval())
+    decoder = NumpyGreedyDecoder(model)
+    tokens = torch.randn(1, model.config.history, model.config.tokens_per_image, model.config.d_model,
+                         generator=torch.Generator().manual_seed(5))
+    free_bins, free_logits = model.greedy_decode(tokens)
+    j = 3
+    bin_ = (int(free_bins[0, j]) + 100) % model.config.num_bins     # not the free choice
+    bins, logits = model.greedy_decode(tokens, forced={j: bin_})
+    np_bins, np_logits = decoder.decode(*model.decode_prefix(tokens), {j: bin_})
+    np.testing.assert_array_equal(np_bins, bins[0].numpy())
+    np.testing.assert_allclose(np_logits, logits[0].numpy(), rtol=1e-4, atol=1e-4)
+    assert int(bins[0, j]) == bin_
+    torch.testing.assert_close(logits[:, :j + 1], free_logits[:, :j + 1])   # dims <= j never see it
+    assert not torch.allclose(logits[:, j + 1], free_logits[:, j + 1])     # dim j + 1 is decided on it
+    # teacher-forced on the decoded bins, the model's own forward gives the same later logits
+    ref, _ = model(tokens, bins)
+    torch.testing.assert_close(logits, ref, rtol=1e-4, atol=1e-4)
+
+
+def test_the_policy_forces_command_dims_and_refuses_bad_ones():
+    from germ_policy import action_tokenizer
+    from low_level_ctrl import command_space as cs
+    torch.manual_seed(0)
+    model = trained_looking(GermModel(small_config("germ")).eval())
+    images, _, _ = random_batch(model.config, batch=1, frames=6)
+    frames, text = images[0].numpy(), "Stop the ball quickly with a bounding gait."
+    vy = cs.INDEX["vy"]
+    for policy in (GermPolicy(model), GermPolicy(model, numpy_decode=False)):
+        free, _ = policy.act(frames, text)
+        forced = (int(free[vy]) + 60) % action_tokenizer.NUM_BINS
+        bins, vec = policy.act(frames, text, forced={vy: forced})
+        assert bins[vy] == forced and vec[vy] == pytest.approx(action_tokenizer.decode(bins)[vy])
+        with pytest.raises(ValueError, match="not a valid bin"):
+            policy.act(frames, text, forced={cs.INDEX["terminate"]: 7})   # terminate takes only its end bins
+        with pytest.raises(ValueError, match="not one of"):
+            policy.act(frames, text, forced={12: 0})
+    with pytest.raises(ValueError, match="greedy decoding"):
+        GermPolicy(model, beam_width=2).act(frames, text, forced={vy: 0})

@@ -321,19 +321,28 @@ class GermModel(nn.Module):
         return self.head(h[:, -1])
 
     @_decoding
-    def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0,
+                      forced: dict[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K]).
         ``smooth_bins`` > 0: each dim takes the best window of 2 * smooth_bins + 1 neighbouring bins
-        (its centre), see ``_argmax``."""
+        (its centre), see ``_argmax``.  ``forced`` {decode dim: bin} takes those bins instead of
+        the argmax, for every row (the later dims are conditioned on them)."""
         D = self.config.action_dims
+        forced = forced or {}
+
+        def pick(logits_i, i):
+            if i in forced:
+                return torch.full(logits_i.shape[:1], int(forced[i]), dtype=torch.long, device=logits_i.device)
+            return self._argmax(logits_i, i, smooth_bins)
+
         h, _, cache = self.decoder(self._prefix(tokens))
         logits = [self.head(h[:, -1])]
-        bins = [self._argmax(logits[-1], 0, smooth_bins)]
+        bins = [pick(logits[-1], 0)]
         for i in range(1, D):
             x = self._action_inputs(bins[-1][:, None], range(i - 1, i))
             h, _, cache = self.decoder(x, cache)
             logits.append(self.head(h[:, -1]))
-            bins.append(self._argmax(logits[-1], i, smooth_bins))
+            bins.append(pick(logits[-1], i))
         return torch.stack(bins, dim=1), torch.stack(logits, dim=1)
 
     @_decoding
@@ -552,10 +561,14 @@ class GermPolicy:
         self.model.greedy_decode(self.model.add_ego_motion(self.model.frame_tokens(frames, text), poses))
 
     @torch.no_grad()
-    def act(self, images, instruction: str, poses=None) -> tuple[np.ndarray, np.ndarray]:
+    def act(self, images, instruction: str, poses=None, forced: dict[int, int] | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
         """images uint8 [history, H, W, 3] (oldest first) + instruction -> (bins int64 [12], command [12]).
         An ``ego_motion`` model also takes the robot's odometry pose at each image, [history, 3]
-        (x, y, yaw); other models ignore ``poses``."""
+        (x, y, yaw); other models ignore ``poses``.  ``forced`` {command dim: bin} decodes those
+        dims as given, the others conditioned on them (``germ eval --expert-dims``: what a
+        policy would do if it got one decision right); greedy decoding only."""
+        forced_decode = self._forced_decode_dims(forced)
         tokens = self.tokens(images, instruction)
         if self.ego_motion:
             p = None if poses is None else torch.as_tensor(np.asarray(poses), dtype=torch.float32)
@@ -564,13 +577,31 @@ class GermPolicy:
                                  f"at its images, got {None if p is None else tuple(p.shape)}")
             tokens = self.model.add_ego_motion(tokens, p[None].to(self.device))
         if self.numpy_decoder is not None:
-            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens))[0])[None]
+            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens), forced_decode)[0])[None]
         elif self.beam_width > 1:
             bins, _ = self.model.beam_decode(tokens, self.beam_width)
         else:
-            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins)
+            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins, forced_decode)
         bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
         return bins, action_tokenizer.decode(bins)
+
+    def _forced_decode_dims(self, forced: dict[int, int] | None) -> dict[int, int]:
+        """{command dim: bin} -> {decode dim: bin}, checked."""
+        if not forced:
+            return {}
+        if self.beam_width > 1 or self.smooth_bins:
+            raise ValueError("forced bins are for greedy decoding (not beam search or smoothed bins)")
+        order, K = list(self.model.config.action_order), self.model.config.num_bins
+        valid = self.model.valid_bins.cpu().numpy()
+        out = {}
+        for dim, b in forced.items():
+            if dim not in order:
+                raise ValueError(f"forced command dim {dim} is not one of 0..{len(order) - 1}")
+            j = order.index(dim)
+            if not (0 <= int(b) < K and valid[j, int(b)]):
+                raise ValueError(f"forced bin {b} is not a valid bin of command dim {dim}")
+            out[j] = int(b)
+        return out
 
     @torch.no_grad()
     def sample_logits(self, item: dict) -> torch.Tensor:

@@ -129,25 +129,27 @@ class NumpyGreedyDecoder:
         self._blas = ThreadpoolController()
         self._lock = threading.Lock()  # the KV buffers are the decoder's: one decode at a time
 
-    def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]],
+               forced: dict[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
         and the prefix's per-layer keys / values [heads, L, head_dim] (``GermModel.decode_prefix``)
-        -> (bins [D] int64 in decode order, logits [D, K])."""
+        -> (bins [D] int64 in decode order, logits [D, K]).  ``forced`` {decode dim: bin} takes
+        those bins instead of the argmax (the later dims are conditioned on them)."""
         if len(cache) != len(self.layers):
             raise ValueError(f"expected keys / values of {len(self.layers)} layers, got {len(cache)}")
         n = cache[0][0].shape[1]  # the prefix length: images' tokens + the start token
         if n != self.num_prefix + 1:
             raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
         with self._lock, self._blas.limit(limits=1, user_api="blas"):
-            return self._decode(out, cache, n)
+            return self._decode(out, cache, n, forced or {})
 
-    def _decode(self, out, cache, n):
+    def _decode(self, out, cache, n, forced):
         self.load_prefix(cache)
         bins = np.zeros(self.dims, np.int64)
         logits = np.zeros((self.dims, self.num_bins), np.float32)
         for i in range(self.dims):
             logits[i] = self.logits(out)
-            bins[i] = int(np.argmax(logits[i] + self.invalid[i]))
+            bins[i] = forced[i] if i in forced else int(np.argmax(logits[i] + self.invalid[i]))
             if i == self.dims - 1:
                 break
             out = self.feed(i, bins[i], n)
