@@ -84,6 +84,7 @@ class EvalConfig:
                                            # the image history stays 0.2 s apart, PolicyRuntime)
     expert_dims: tuple[str, ...] = ()      # in-process: these command fields come from the privileged
                                            # expert, forced into the policy's decode (GermPolicy.act)
+    expert_replace: bool = False           # ... or decoded freely and only replaced in the command
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -249,7 +250,8 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             if oracle is None:
                 return runtime.decide(world.time)
             bins = action_tokenizer.encode(oracle.act(state))
-            return runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims})
+            return runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims},
+                                  feed_forced=not cfg.expert_replace)
 
     trace = EpisodeTrace(scene, pixels_of=world.head_pixels_of)   # occlusion-aware "visible" too
     try:
@@ -346,6 +348,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
             "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
+            "expert_replace": cfg.expert_replace,
             "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
@@ -355,7 +358,8 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
              f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}"
              f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}"
              f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}"
-             f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}, {wall_s:.0f} s wall", "",
+             f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}"
+             f"{' (replaced in the command, not decoded on)' if cfg.expert_replace else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -449,6 +453,9 @@ def parse_args(argv) -> EvalConfig:
                     help="in-process: these command fields (vx vy wz ... terminate) are the privileged "
                          "expert's, forced into the policy's greedy decode so that the other dims are "
                          "conditioned on them: how much of a family's failure one decision explains")
+    ap.add_argument("--expert-replace", action="store_true",
+                    help="with --expert-dims: the policy decodes every dim itself and the expert's values "
+                         "only replace those fields in its command (no later dim is conditioned on them)")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -468,6 +475,8 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--ensemble is for in-process policy runs with greedy decoding")
     if a.expert_dims and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1 or a.ensemble):
         ap.error("--expert-dims is for in-process policy runs with greedy decoding (one checkpoint)")
+    if a.expert_replace and not a.expert_dims:
+        ap.error("--expert-replace needs --expert-dims")
     if a.ros_rtf < 0:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
@@ -482,7 +491,8 @@ def parse_args(argv) -> EvalConfig:
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
-                      ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)))
+                      ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
+                      expert_replace=a.expert_replace)
 
 
 def main(argv=None) -> int:

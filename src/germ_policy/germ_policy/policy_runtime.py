@@ -43,6 +43,8 @@ import numpy as np
 
 from low_level_ctrl import command_space as cs
 
+from . import action_tokenizer
+
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
 _TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
            "mono8": cv2.COLOR_GRAY2RGB}
@@ -205,9 +207,11 @@ class PolicyRuntime:
         self.pose, self.pose_time = pose, t
         return None
 
-    def decide(self, t: float, forced: dict[int, int] | None = None) -> np.ndarray:
+    def decide(self, t: float, forced: dict[int, int] | None = None, feed_forced: bool = True) -> np.ndarray:
         """The command to publish at time ``t`` (sets ``last_reason`` when standing).
-        ``forced`` {command dim: bin} goes to the policy's ``act`` (``germ eval --expert-dims``)."""
+        ``forced`` {command dim: bin} (``germ eval --expert-dims``) goes to the policy's ``act``,
+        which decodes the other dims on it; with ``feed_forced`` False the policy decodes every
+        dim itself and the forced bins only replace its own in the command."""
         if not self.instruction:
             self.last_reason = "no instruction"
         elif self.episode_over:
@@ -225,11 +229,15 @@ class PolicyRuntime:
         else:
             self.last_reason = ""
             frames = self.frames.push(self.latest)
-            extra = {"forced": forced} if forced else {}
+            extra = {"forced": forced} if forced and feed_forced else {}
             if self.ego_motion:
-                _, vec = self.policy.act(frames, self.instruction, poses=self.poses.push(self.latest_pose), **extra)
+                bins, vec = self.policy.act(frames, self.instruction, poses=self.poses.push(self.latest_pose), **extra)
             else:
-                _, vec = self.policy.act(frames, self.instruction, **extra)
+                bins, vec = self.policy.act(frames, self.instruction, **extra)
+            if forced and not feed_forced:
+                bins = np.array(bins, dtype=np.int64)
+                bins[list(forced)] = list(forced.values())
+                vec = action_tokenizer.decode(bins)
             vec = cs.clamp(vec)
             self.terminated = bool(vec[cs.INDEX["terminate"]] >= 0.5)
             return vec

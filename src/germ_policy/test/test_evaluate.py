@@ -298,3 +298,6 @@ def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(t
             ev.parse_args(["--checkpoint", "c", *bad])
     with pytest.raises(SystemExit):
         ev.parse_args(["--driver", "expert", "--expert-dims", "vy"])
+    with pytest.raises(SystemExit):
+        ev.parse_args(["--checkpoint", "c", "--expert-replace"])          # replace what?
+    assert ev.parse_args(["--checkpoint", "c", "--expert-dims", "vx", "--expert-replace"]).expert_replace

@@ -256,3 +256,31 @@ def test_yaw_from_a_ros_quaternion():
     from germ_policy.policy_runtime import yaw_from_quaternion
     for yaw in (-2.5, -0.3, 0.0, 1.0, 3.0):
         assert yaw_from_quaternion(0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)) == pytest.approx(yaw)
+
+
+class ForcedPolicy(RecordingPolicy):
+    """Test double that decodes like GermPolicy.act: forced bins are taken, the rest its own."""
+
+    def act(self, images, instruction, forced=None):
+        from germ_policy import action_tokenizer
+        self.calls.append((images.copy(), instruction, forced))
+        bins = action_tokenizer.encode(self.vec)
+        for d, b in (forced or {}).items():
+            bins[d] = b
+        return bins, action_tokenizer.decode(bins)
+
+
+def test_forced_bins_reach_the_policy_or_only_replace_its_command():
+    from germ_policy import action_tokenizer
+    vy = cs.INDEX["vy"]
+    forced = {vy: action_tokenizer.NUM_BINS - 1}      # the expert steps left at full speed
+    for feed in (True, False):
+        pol = ForcedPolicy()
+        rt = PolicyRuntime(pol, RuntimeConfig(image_size=(8, 8)))
+        rt.set_instruction("a")
+        rt.add_frame(frame(1), 0.0)
+        vec = rt.decide(0.0, forced=forced, feed_forced=feed)
+        assert vec[vy] == pytest.approx(cs.HIGH[vy]) and vec[0] == pytest.approx(0.8, abs=0.01)
+        assert pol.calls[-1][2] == (forced if feed else None)   # replaced: the policy decoded freely
+        rt.add_frame(frame(2), 0.2)
+        assert rt.decide(0.2)[vy] == pytest.approx(0.0, abs=0.01) and pol.calls[-1][2] is None
