@@ -15,7 +15,7 @@ Prints the success table, the paired counts against ``none`` (episodes only the 
 cell completes), writes ``expert_dims.png`` (the table as a picture) and ``expert_dims.json`` into
 ``--out``, and ends with one JSON line of every cell's success in percent.  Each cell's evaluation
 keeps its folder under ``--out``; run again, the benchmark reads back the cells already evaluated
-exactly so (same checkpoint, field, mode and episodes) instead of running them again.
+exactly so (the same episodes, and every option results.json records) instead of running them again.
 """
 from __future__ import annotations
 
@@ -35,10 +35,7 @@ def done_before(cfg: ev.EvalConfig) -> list[dict] | None:
     if not path.exists():
         return None
     rep = json.loads(path.read_text())
-    same = (rep.get("checkpoint") == cfg.checkpoint and rep.get("expert_dims", []) == list(cfg.expert_dims)
-            and rep.get("expert_replace", False) == cfg.expert_replace and rep.get("decide_hz") == 5.0
-            and not rep.get("ros") and not rep.get("latency_ms") and not rep.get("ensemble") and not rep.get("smooth_bins")
-            and rep.get("beam_width", 1) == 1)
+    same = all(rep.get(k) == v for k, v in ev.report_meta(cfg).items())
     planned = [(j.family, j.seed, j.gait) for j in ev.plan(cfg)]
     if not same or sorted(planned) != sorted((r["family"], r["seed"], r["gait"]) for r in rep["results"]):
         return None

@@ -337,6 +337,14 @@ def failure_table(results: list[dict]) -> list[str]:
     return lines
 
 
+def report_meta(cfg: EvalConfig) -> dict:
+    """How the episodes were driven, as results.json records it (what makes two runs comparable)."""
+    return {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
+            "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
+            "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
+            "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
+
+
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
     import matplotlib
     matplotlib.use("Agg")
@@ -345,11 +353,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(results)
     label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
-    meta = {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
-            "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
-            "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
-            "expert_replace": cfg.expert_replace,
-            "ros_rtf": cfg.ros_rtf if cfg.ros else None, "wall_s": round(wall_s, 1)}
+    meta = {**report_meta(cfg), "wall_s": round(wall_s, 1)}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"

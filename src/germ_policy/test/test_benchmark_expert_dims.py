@@ -14,9 +14,7 @@ _spec.loader.exec_module(expert_dims)
 def _write(cfg: ev.EvalConfig, **meta):
     cfg.out.mkdir(parents=True, exist_ok=True)
     results = [{"family": j.family, "seed": j.seed, "gait": j.gait, "success": j.seed % 2 == 0} for j in ev.plan(cfg)]
-    rep = {"checkpoint": cfg.checkpoint, "expert_dims": list(cfg.expert_dims), "expert_replace": cfg.expert_replace,
-           "decide_hz": 5.0, "ros": False, "latency_ms": 0.0, "ensemble": [], "smooth_bins": 0, "beam_width": 1,
-           "results": results}
+    rep = {**ev.report_meta(cfg), "results": results}
     (cfg.out / "results.json").write_text(json.dumps({**rep, **meta}))
     return results
 
