@@ -12,6 +12,9 @@ or the privileged expert as a reference) and writes, into ``--out``:
   (family, seed, gait word, split: a line with an ``instruction`` instead parses it and skips the
   seed's draws of target, speed and gait, so the same seed gives another layout)
 * ``videos/``      - head camera beside a chase view for the first ``--videos`` episodes
+* ``shadow/``      - with ``--shadow``: every decision's policy command beside the privileged
+  expert's on the same true state (one CSV per episode), and in results.md how often they
+  agree per family, field and expert phase (germ_policy.shadow)
 
 In-process by default (fast, several workers); ``--ros`` runs the same
 episodes through the real node graph (sim_node, locomotion_node,
@@ -85,6 +88,8 @@ class EvalConfig:
     expert_dims: tuple[str, ...] = ()      # in-process: these command fields come from the privileged
                                            # expert, forced into the policy's decode (GermPolicy.act)
     expert_replace: bool = False           # ... or decoded freely and only replaced in the command
+    shadow: bool = False                   # in-process: the expert decides beside the policy at every
+                                           # tick (not executed); agreement in results.md, shadow/*.csv
 
 
 def load_episodes_file(path: str | os.PathLike) -> list[EvalEpisode]:
@@ -191,7 +196,8 @@ def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble
     return _DRIVER["policy"]
 
 
-def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) -> dict:
+def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
+                shadow_csv: Path | None = None) -> dict:
     """Run one episode to its end; the policy sees the head camera exactly as in the bags."""
     from germ_policy import action_tokenizer
     from germ_policy.policy_runtime import PolicyRuntime, RuntimeConfig
@@ -214,6 +220,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         return {**dataclasses.asdict(job), "status": "invalid", "success": False, "detail": str(err), "elapsed": 0.0}
     world = ep.world
     writer = VideoWriter(video, fps=10.0) if video else None
+    shadow_log: dict[str, list] = {"t": [], "phase": [], "policy": [], "expert": []}
 
     if cfg.driver == "expert":
         expert = Expert(scene)
@@ -229,8 +236,9 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
                                                       period=1.0 / cfg.decide_hz))
         runtime.set_instruction(scene.instruction)
-        # The expert also runs (on the true state) when it lends the policy some of its decisions.
-        oracle = Expert(scene) if cfg.expert_dims else None
+        # The expert also runs (on the true state) when it lends the policy some of its decisions,
+        # or to be compared with it (--shadow).
+        oracle = Expert(scene) if cfg.expert_dims or cfg.shadow else None
         forced_dims = [COMMAND_FIELDS.index(name) for name in cfg.expert_dims]
 
         def on_frame(t, rgb):
@@ -249,9 +257,14 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
             on_frame(world.time, world.render("head"))
             if oracle is None:
                 return runtime.decide(world.time)
-            bins = action_tokenizer.encode(oracle.act(state))
-            return runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims},
-                                  feed_forced=not cfg.expert_replace)
+            wanted = oracle.act(state)
+            bins = action_tokenizer.encode(wanted)
+            cmd = runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims},
+                                 feed_forced=not cfg.expert_replace)
+            if cfg.shadow:
+                for k, v in (("t", world.time), ("phase", oracle.phase), ("policy", cmd), ("expert", wanted)):
+                    shadow_log[k].append(v)
+            return cmd
 
     trace = EpisodeTrace(scene, pixels_of=world.head_pixels_of)   # occlusion-aware "visible" too
     try:
@@ -263,15 +276,22 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None) ->
         if writer:
             writer.close()
         ep.close()
-    return {**dataclasses.asdict(job), "family": report.family, "instruction": report.instruction,
-            "status": report.status.name.lower(), "success": report.status.name == "SUCCESS",
-            "detail": report.detail, "elapsed": round(report.elapsed, 2), "trace": trace.summary()}
+    result = {**dataclasses.asdict(job), "family": report.family, "instruction": report.instruction,
+              "status": report.status.name.lower(), "success": report.status.name == "SUCCESS",
+              "detail": report.detail, "elapsed": round(report.elapsed, 2), "trace": trace.summary()}
+    if cfg.shadow and shadow_log["t"]:
+        from germ_policy import shadow
+        result["shadow"] = shadow.tick_stats(shadow_log["phase"], shadow_log["policy"], shadow_log["expert"])
+        if shadow_csv:
+            shadow.write_csv(shadow_csv, shadow_log["t"], shadow_log["phase"], shadow_log["policy"],
+                             shadow_log["expert"])
+    return result
 
 
 def _work(args):
-    job, cfg, video = args
+    job, cfg, video, shadow_csv = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    return run_episode(job, cfg, video)
+    return run_episode(job, cfg, video, shadow_csv)
 
 
 # ------------------------------------------------------------------ reporting
@@ -342,7 +362,7 @@ def report_meta(cfg: EvalConfig) -> dict:
     return {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
             "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
-            "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
+            "expert_replace": cfg.expert_replace, "shadow": cfg.shadow, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -354,6 +374,13 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     summary = summarise(results)
     label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
     meta = {**report_meta(cfg), "wall_s": round(wall_s, 1)}
+    shadowed = {}
+    if cfg.shadow:
+        from germ_policy import shadow
+        shadowed = {f: shadow.merge([r["shadow"] for r in results if r["family"] == f and "shadow" in r])
+                    for f in family_order(r["family"] for r in results if "shadow" in r)}
+        summary["shadow_agreement"] = {f: {ph: {k: shadow.figures(v) for k, v in fields.items() if k in shadow.VELOCITIES}
+                                 for ph, fields in st.items()} for f, st in shadowed.items()}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
@@ -372,6 +399,8 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
         lines += ["", f"{summary['invalid_episodes']} episode(s) had instructions that could not be grounded "
                   "(see results.json)."]
     lines += failure_table(results)
+    if shadowed:
+        lines += shadow.report_lines(shadowed)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.2))
     fams = list(summary["per_family"])
@@ -402,7 +431,8 @@ def evaluate(cfg: EvalConfig, progress: bool = True) -> dict:
     else:
         results = []
         bar = tqdm(total=len(jobs), desc="eval", unit="ep", disable=not progress)
-        work = [(j, cfg, v) for j, v in zip(jobs, videos)]
+        work = [(j, cfg, v, out / "shadow" / f"{i:03d}_{j.family or 'instr'}_{j.seed}.csv" if cfg.shadow else None)
+                for i, (j, v) in enumerate(zip(jobs, videos))]
         if cfg.workers <= 1:
             stream = map(_work, work)
         else:
@@ -457,6 +487,10 @@ def parse_args(argv) -> EvalConfig:
                     help="in-process: these command fields (vx vy wz ... terminate) are the privileged "
                          "expert's, forced into the policy's greedy decode so that the other dims are "
                          "conditioned on them: how much of a family's failure one decision explains")
+    ap.add_argument("--shadow", action="store_true",
+                    help="in-process: the privileged expert also decides at every tick on the true state (not "
+                         "executed); results.md says how often the policy agrees with it per family, field "
+                         "and expert phase, shadow/ holds every tick's two commands")
     ap.add_argument("--expert-replace", action="store_true",
                     help="with --expert-dims: the policy decodes every dim itself and the expert's values "
                          "only replace those fields in its command (no later dim is conditioned on them)")
@@ -479,6 +513,8 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--ensemble is for in-process policy runs with greedy decoding")
     if a.expert_dims and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1 or a.ensemble):
         ap.error("--expert-dims is for in-process policy runs with greedy decoding (one checkpoint)")
+    if a.shadow and (a.ros or a.driver != "policy"):
+        ap.error("--shadow is for in-process policy runs")
     if a.expert_replace and not a.expert_dims:
         ap.error("--expert-replace needs --expert-dims")
     if a.ros_rtf < 0:
@@ -496,7 +532,7 @@ def parse_args(argv) -> EvalConfig:
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
                       ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
-                      expert_replace=a.expert_replace)
+                      expert_replace=a.expert_replace, shadow=a.shadow)
 
 
 def main(argv=None) -> int:

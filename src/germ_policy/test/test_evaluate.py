@@ -301,3 +301,49 @@ def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(t
     with pytest.raises(SystemExit):
         ev.parse_args(["--checkpoint", "c", "--expert-replace"])          # replace what?
     assert ev.parse_args(["--checkpoint", "c", "--expert-dims", "vx", "--expert-replace"]).expert_replace
+
+
+def test_shadow_records_the_expert_beside_the_policy_without_changing_the_episode(tmp_path, monkeypatch):
+    import csv
+
+    import torch
+
+    from _germ_testing import never_terminates, small_config
+    from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
+    from low_level_ctrl import command_space as cs
+    from quard_sim.tasks.expert import Expert
+
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
+                           tmp_path / "ckpt")
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "stop", "seed": 4, "timeout": 1.5}) + "\n")
+    base = ["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0"]
+
+    def run(name, *extra):
+        ev._DRIVER.clear()
+        ev.evaluate(ev.parse_args([*base, "--out", str(tmp_path / name), *extra]), progress=False)
+        return json.loads((tmp_path / name / "results.json").read_text())
+
+    plain = run("plain")
+    expert_cmds, expert_act = [], Expert.act
+    monkeypatch.setattr(Expert, "act", lambda self, s: expert_cmds.append(expert_act(self, s)) or expert_cmds[-1])
+    shadowed = run("shadow", "--shadow")
+    a, b = plain["results"][0], shadowed["results"][0]
+    assert (a["status"], a["elapsed"], a["trace"]) == (b["status"], b["elapsed"], b["trace"])   # watched, not driven
+    rows = list(csv.DictReader(open(tmp_path / "shadow" / "shadow" / "000_stop_4.csv")))
+    assert len(rows) == len(expert_cmds) >= 5
+    for row, cmd in zip(rows, expert_cmds):
+        assert [float(row[f"expert_{k}"]) for k in cs.FIELDS] == pytest.approx(cmd, abs=1e-3)
+    assert {r["phase"] for r in rows} <= {"search", "intercept", "brace", "look", "touch", "hold"}
+    figs = shadowed["shadow_agreement"]["stop"]["all"]
+    assert figs["wz"]["ticks"] == len(rows) and shadowed["shadow"] is True and plain["shadow"] is False
+    assert "The policy beside the expert" in (tmp_path / "shadow" / "results.md").read_text()
+    assert "shadow" not in plain["results"][0] and "shadow_agreement" not in plain
+    # the expert's own velocities forced into the decode: the policy's command is the expert's, to a bin
+    forced = run("forced", "--shadow", "--expert-dims", "vx", "vy", "wz")["shadow_agreement"]["stop"]["all"]
+    assert all(forced[k]["within"] == 1.0 for k in ("vx", "vy", "wz"))
+    assert figs["wz"]["within"] < 1.0                             # a random policy does not search as the expert
+    for bad in (["--shadow", "--ros"], ["--driver", "expert", "--shadow"]):
+        with pytest.raises(SystemExit):
+            ev.parse_args(["--checkpoint", "c", *bad])
