@@ -287,6 +287,8 @@ EXPERT_OPTIONS = [
     ("--stop-track-gain", "2", "stop_track_gain", "stop_track_gain", 2.0, "stop", (float("nan"), -1.0),
      "stop_track_gain"),
     ("--stop-look", "0.4", "stop_look_s", "stop_look", 0.4, "stop", (float("nan"), -0.1, 6.0), "stop_look_s"),
+    ("--stop-bang-bang", "0.3", "stop_bang_bang", "stop_bang_bang", 0.3, "stop", (float("nan"), -0.1, 2.0),
+     "stop_bang_bang"),
     ("--avoid-margin", "0.3", "avoid_margin", "avoid_margin", 0.3, "go_avoid", (float("nan"), -0.1, 2.0),
      "avoid_margin"),
 ]

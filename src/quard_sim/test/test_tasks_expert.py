@@ -324,3 +324,30 @@ def test_looking_stop_expert_stands_facing_the_found_ball_before_it_intercepts()
         rollout(scene, phases=plain)
         assert "look" not in plain
     assert stopped >= 5
+
+
+def test_bang_bang_stop_expert_steps_at_one_speed_per_axis_and_still_stops_balls():
+    """stop_bang_bang: while it intercepts, each body-frame velocity is 0 or +-the speed word's
+    (clamped to the command's range), so a sidestep is one vy value; it stops about as many balls."""
+    from low_level_ctrl import command_space as cs
+
+    stopped, plain_stopped, sidesteps, moving = 0, 0, set(), 0
+    for seed in range(10):
+        scene = make_scene("stop", seed)
+        v = min(V.SPEED_WORDS[scene.spec.speed], cs.HIGH[I["vy"]])
+        phases = []
+        out, cmds, _ = rollout(scene, cfg=ExpertConfig(stop_bang_bang=0.3), phases=phases)
+        stopped += out.status == Status.SUCCESS
+        plain_stopped += rollout(scene)[0].status == Status.SUCCESS
+        for p, c in zip(phases, cmds):
+            if p != "intercept":
+                continue
+            # (backing up while turning is cut to the gait's max_backward, ExpertConfig)
+            for k, cap in ((I["vx"], V.SPEED_WORDS[scene.spec.speed]), (I["vy"], v)):
+                assert min(abs(c[k]), abs(abs(c[k]) - cap)) < 1e-6 or (k == I["vx"] and c[k] < 0), (seed, c[k])
+            if abs(c[I["vy"]]) > 0:
+                moving += 1
+                sidesteps.add((scene.spec.speed, round(float(c[I["vy"]]), 6)))
+    assert moving > 20
+    assert len(sidesteps) <= 2 * len(V.SPEED_WORDS)            # one value per side and speed word
+    assert stopped >= plain_stopped - 2 and stopped >= 5

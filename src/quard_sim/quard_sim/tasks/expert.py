@@ -111,6 +111,13 @@ class ExpertConfig:
     # expert's first sidesteps; looking first makes them follow from frames the policy has.
     # 0: intercept at once.
     stop_look: float = 0.0
+    # m, > 0: stop's interception steps at one speed: forwards / sideways at the speed word's cruise
+    # speed or not at all, each axis still while the goal is within this of the robot on it.  The
+    # intercepting walk's body-frame velocity turns with the heading, so a sidestep spreads over
+    # a hundred vy bins, each the data's bin of a sample or two against a still robot's single one
+    # (the policy steps on a third of the ticks the expert does); at one speed per word and side
+    # it falls on one bin.  0: walk straight at the goal, slowing near it.
+    stop_bang_bang: float = 0.0
     # m added to the planner's inflation round go_avoid's obstacle only (tunnels and the other
     # families keep the default: a wider inflation closes a tunnel's 0.9 m passage).  The policy
     # touched the obstacle in 15 of its 25 failed go_avoid episodes; trained on demos with 0.3 m
@@ -362,7 +369,19 @@ class Expert:
             if d < 0.1 or d / self.v_max + self.cfg.intercept_margin <= tau:   # there already, or in time
                 goal = p
                 break
+        if self.cfg.stop_bang_bang > 0:
+            return (*self._bang_bang(s, goal), wz)
         return (*self._toward(pos, goal, cap=self.v_max), wz)
+
+    def _bang_bang(self, s: TaskState, goal) -> tuple[float, float]:
+        """World velocity towards ``goal`` at one speed per body axis (or none), as stop_bang_bang says."""
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        d = np.asarray(goal) - np.asarray(s.base_xy)
+        fwd, left = c * d[0] + sn * d[1], -sn * d[0] + c * d[1]
+        band = self.cfg.stop_bang_bang
+        vx = math.copysign(self.v_max, fwd) if abs(fwd) > band else 0.0
+        vy = math.copysign(self.v_max, left) if abs(left) > band else 0.0
+        return c * vx - sn * vy, sn * vx + c * vy
 
     def _stop_track(self, s: TaskState, ball, face_wz: float) -> tuple[float, float, float]:
         """Face the ball once, then hold that heading and step sideways towards where it is."""
