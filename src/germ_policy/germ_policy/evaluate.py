@@ -400,7 +400,13 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
                   "(see results.json)."]
     lines += failure_table(results)
     if shadowed:
-        lines += shadow.report_lines(shadowed)
+        outcomes: dict[str, dict] = {}
+        for f in shadowed:
+            for name, ok in (("succeeded", True), ("failed", False)):
+                sts = [r["shadow"] for r in results if r["family"] == f and "shadow" in r and r["success"] == ok]
+                if sts:
+                    outcomes.setdefault(f, {})[name] = shadow.merge(sts)
+        lines += shadow.report_lines(shadowed, outcomes)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.2))
     fams = list(summary["per_family"])

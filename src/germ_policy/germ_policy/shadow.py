@@ -104,8 +104,10 @@ def _pct(x: float) -> str:
     return "–" if math.isnan(x) else f"{100 * x:.0f}%"
 
 
-def report_lines(per_family: dict[str, dict]) -> list[str]:
-    """Markdown: per family and field, then per family and the expert's phase."""
+def report_lines(per_family: dict[str, dict], by_outcome: dict[str, dict[str, dict]] | None = None) -> list[str]:
+    """Markdown: per family and field, then per family and the expert's phase, then (with
+    ``by_outcome``: ``{family: {"succeeded" / "failed": merged stats}}``) the episodes that
+    succeeded beside those that failed."""
     lines = ["", "## The policy beside the expert (`--shadow`)", "",
              "At every decision the privileged expert also decided on the true state; the policy's "
              "command was executed. *Same way*: of the ticks the expert moves that field, the policy "
@@ -132,4 +134,12 @@ def report_lines(per_family: dict[str, dict]) -> list[str]:
             lines.append(f"| {fam} | {ph} | {_pct(st[ph]['vx']['n'] / total)} | "
                          + " | ".join(_pct(g[f]["within"]) for f in VELOCITIES) + " | "
                          + " | ".join(_pct(g[f]["same_way"]) for f in VELOCITIES) + " |")
+    if by_outcome:
+        lines += ["", "Episodes that succeeded beside those that failed (same way / within, per field):", "",
+                  "| family | episodes | ticks | vx | vy | wz |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+        for fam, groups in by_outcome.items():
+            for outcome, st in groups.items():
+                g = {f: figures(st["all"][f]) for f in VELOCITIES}
+                lines.append(f"| {fam} | {outcome} | {g['vx']['ticks']} | "
+                             + " | ".join(f"{_pct(g[f]['same_way'])} / {_pct(g[f]['within'])}" for f in VELOCITIES) + " |")
     return lines

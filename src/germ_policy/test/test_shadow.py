@@ -66,3 +66,6 @@ def test_report_lists_each_family_field_and_phase():
     # the expert walks on 1 of 3 ticks (the policy too: same way 1/1), stands on 2 (the policy on 1)
     assert "| go_to | vx | 3 | 33% | 100% | 50% | 67% |" in text
     assert "| go_to | walk | 67% |" in text and "| go_to | search | 33% |" in text
+    assert "succeeded" not in text
+    text = "\n".join(shadow.report_lines({"go_to": st}, {"go_to": {"failed": st}}))
+    assert "| go_to | failed | 3 | 100% / 67% | – / 100% | 50% / 67% |" in text   
