@@ -362,7 +362,7 @@ def report_meta(cfg: EvalConfig) -> dict:
     return {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
             "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
-            "expert_replace": cfg.expert_replace, "shadow": cfg.shadow, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
+            "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -373,7 +373,8 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(results)
     label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
-    meta = {**report_meta(cfg), "wall_s": round(wall_s, 1)}
+    # --shadow only watches (the episodes are the same without it): recorded, not part of report_meta
+    meta = {**report_meta(cfg), "shadow": cfg.shadow, "wall_s": round(wall_s, 1)}
     shadowed = {}
     if cfg.shadow:
         from germ_policy import shadow
