@@ -68,4 +68,4 @@ def test_report_lists_each_family_field_and_phase():
     assert "| go_to | walk | 67% |" in text and "| go_to | search | 33% |" in text
     assert "succeeded" not in text
     text = "\n".join(shadow.report_lines({"go_to": st}, {"go_to": {"failed": st}}))
-    assert "| go_to | failed | 3 | 100% / 67% | – / 100% | 50% / 67% |" in text   
+    assert "| go_to | failed | 3 | 100% / 67% | – / 100% | 50% / 67% |" in text   # wz: only the search tick goes its way
