@@ -375,13 +375,11 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     label = " + ".join((cfg.checkpoint, *cfg.ensemble)) if cfg.driver == "policy" else "privileged expert"
     # --shadow only watches (the episodes are the same without it): recorded, not part of report_meta
     meta = {**report_meta(cfg), "shadow": cfg.shadow, "wall_s": round(wall_s, 1)}
-    shadowed = {}
+    shadowed = None
     if cfg.shadow:
         from germ_policy import shadow
-        shadowed = {f: shadow.merge([r["shadow"] for r in results if r["family"] == f and "shadow" in r])
-                    for f in family_order(r["family"] for r in results if "shadow" in r)}
-        summary["shadow_agreement"] = {f: {ph: {k: shadow.figures(v) for k, v in fields.items() if k in shadow.VELOCITIES}
-                                 for ph, fields in st.items()} for f, st in shadowed.items()}
+        shadowed = shadow.by_family(results, family_order(r["family"] for r in results))
+        summary["shadow_agreement"] = {f: shadow.agreement(st) for f, st in shadowed[0].items()}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
@@ -400,14 +398,8 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
         lines += ["", f"{summary['invalid_episodes']} episode(s) had instructions that could not be grounded "
                   "(see results.json)."]
     lines += failure_table(results)
-    if shadowed:
-        outcomes: dict[str, dict] = {}
-        for f in shadowed:
-            for name, ok in (("succeeded", True), ("failed", False)):
-                sts = [r["shadow"] for r in results if r["family"] == f and "shadow" in r and r["success"] == ok]
-                if sts:
-                    outcomes.setdefault(f, {})[name] = shadow.merge(sts)
-        lines += shadow.report_lines(shadowed, outcomes)
+    if shadowed and shadowed[0]:
+        lines += shadow.report_lines(*shadowed)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.2))
     fams = list(summary["per_family"])

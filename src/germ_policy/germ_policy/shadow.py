@@ -73,6 +73,27 @@ def merge(stats: list[dict]) -> dict:
     return out
 
 
+def by_family(results: list[dict], families: list[str]) -> tuple[dict, dict]:
+    """Evaluation results (each with its episode's ``tick_stats`` under "shadow") merged per family,
+    in ``families`` order, and per family and outcome: ``({family: stats},
+    {family: {"succeeded" / "failed": stats}})``; episodes without stats are left out."""
+    per_family, by_outcome = {}, {}
+    for f in families:
+        rs = [r for r in results if r["family"] == f and "shadow" in r]
+        if not rs:
+            continue
+        per_family[f] = merge([r["shadow"] for r in rs])
+        by_outcome[f] = {name: merge([r["shadow"] for r in rs if r["success"] == ok])
+                         for name, ok in (("succeeded", True), ("failed", False))
+                         if any(r["success"] == ok for r in rs)}
+    return per_family, by_outcome
+
+
+def agreement(stats: dict) -> dict:
+    """One family's merged stats as rates: ``{phase or "all": {velocity field: figures}}``."""
+    return {ph: {f: figures(sums) for f, sums in fields.items() if f in VELOCITIES} for ph, fields in stats.items()}
+
+
 def figures(sums: dict) -> dict:
     """One field's sums as rates: correlation, mean |error|, same way when the expert moves,
     still when it stands, within tolerance (NaN where there are no ticks to rate)."""

@@ -69,3 +69,19 @@ def test_report_lists_each_family_field_and_phase():
     assert "succeeded" not in text
     text = "\n".join(shadow.report_lines({"go_to": st}, {"go_to": {"failed": st}}))
     assert "| go_to | failed | 3 | 100% / 67% | – / 100% | 50% / 67% |" in text   # wz: only the search tick goes its way
+
+
+def test_by_family_merges_per_family_and_outcome_and_skips_unwatched_episodes():
+    one = shadow.tick_stats(["walk"], _cmds([(0.3, 0, 0)]), _cmds([(0.3, 0, 0)]))
+    two = shadow.tick_stats(["walk", "search"], _cmds([(0, 0, 0), (0, 0, 0.6)]), _cmds([(0.3, 0, 0), (0, 0, 0.6)]))
+    results = [{"family": "stop", "success": True, "shadow": one}, {"family": "go_to", "success": False, "shadow": two},
+               {"family": "go_to", "success": True, "shadow": one}, {"family": "go_to", "success": False},
+               {"family": "distinguish", "success": True}]
+    per_family, by_outcome = shadow.by_family(results, ["go_to", "stop", "distinguish"])
+    assert list(per_family) == ["go_to", "stop"]                   # order kept, no stats -> no row
+    assert per_family["go_to"]["all"]["vx"]["n"] == 3 and per_family["stop"]["all"]["vx"]["n"] == 1
+    assert set(by_outcome["go_to"]) == {"succeeded", "failed"} and set(by_outcome["stop"]) == {"succeeded"}
+    assert by_outcome["go_to"]["failed"]["all"]["vx"]["same_way"] == 0
+    figs = shadow.agreement(per_family["go_to"])
+    assert set(figs) == {"all", "walk", "search"} and set(figs["all"]) == {"vx", "vy", "wz"}
+    assert figs["all"]["vx"]["same_way"] == pytest.approx(0.5)   # of the two ticks the expert walks
