@@ -121,6 +121,47 @@ def write_csv(path: str | Path, times: list[float], phases: list[str], policy, e
             w.writerow([f"{t:.2f}", ph, *(f"{v:.4g}" for v in p), *(f"{v:.4g}" for v in e)])
 
 
+def read_csv(path: str | Path) -> tuple[list[float], list[str], np.ndarray, np.ndarray]:
+    """What ``write_csv`` wrote: times, phases, the policy's [T, 12] commands and the expert's."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def commands(who: str) -> np.ndarray:
+        return np.array([[float(r[f"{who}_{f}"]) for f in FIELDS] for r in rows]).reshape(len(rows), len(FIELDS))
+    return [float(r["t"]) for r in rows], [r["phase"] for r in rows], commands("policy"), commands("expert")
+
+
+def onset_sums(phases: list[str], policy, expert, phase: str, field: str, window_ticks: int, windows: int) -> dict:
+    """One episode's agreement on ``field`` by time since each start of ``phase``.
+
+    Per window of ``window_ticks`` ticks since the phase began (the last window takes every later
+    tick): ``moving`` (the expert moves the field), ``policy_moves`` (of those, the policy moves it
+    too) and ``same_way``.  ``first``: (policy sign, expert sign) at each start, signs -1 / 0 / +1.
+    A phase that starts well before it can be judged (stop's first sidestep, when the robot has
+    just found the ball) shows here as chance agreement in the first window.
+    """
+    p = np.asarray(policy, dtype=np.float64)[:, INDEX[field]]
+    e = np.asarray(expert, dtype=np.float64)[:, INDEX[field]]
+
+    def sign(v: float) -> int:
+        return int(np.sign(v)) if abs(v) > MOVING[field] else 0
+    out = {"moving": [0] * windows, "policy_moves": [0] * windows, "same_way": [0] * windows, "first": []}
+    start = None
+    for i, ph in enumerate(phases):
+        if ph != phase:
+            start = None
+            continue
+        if start is None:
+            start = i
+            out["first"].append((sign(p[i]), sign(e[i])))
+        w = min((i - start) // window_ticks, windows - 1)
+        if sign(e[i]):
+            out["moving"][w] += 1
+            out["policy_moves"][w] += sign(p[i]) != 0
+            out["same_way"][w] += sign(p[i]) == sign(e[i])
+    return out
+
+
 def _pct(x: float) -> str:
     return "–" if math.isnan(x) else f"{100 * x:.0f}%"
 

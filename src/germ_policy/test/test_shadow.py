@@ -57,6 +57,25 @@ def test_mismatched_inputs_are_refused_and_the_csv_holds_every_tick(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "s" / "ep.csv")))
     assert [r["phase"] for r in rows] == ["search", "walk"]
     assert float(rows[0]["policy_wz"]) == 0.6 and float(rows[0]["expert_wz"]) == -0.6
+    t, phases, p2, e2 = shadow.read_csv(tmp_path / "s" / "ep.csv")
+    assert t == [0.0, 0.2] and phases == ["search", "walk"]
+    np.testing.assert_allclose(p2, p)
+    np.testing.assert_allclose(e2, e)
+
+
+def test_onset_sums_split_a_phase_by_time_since_it_began():
+    # two intercept runs: the first starts on the wrong side and turns right a window later
+    phases = ["search", "intercept", "intercept", "intercept", "intercept", "walk", "intercept", "intercept"]
+    e = _cmds([(0, v, 0) for v in (0, -0.3, -0.3, -0.3, 0, 0, 0.3, 0.3)])
+    p = _cmds([(0, v, 0) for v in (0, 0.3, 0, -0.3, -0.3, 0, 0.3, 0)])
+    s = shadow.onset_sums(phases, p, e, "intercept", "vy", window_ticks=2, windows=2)
+    assert s["first"] == [(1, -1), (1, 1)]
+    # window 0: ticks 1, 2 (first run) and 6, 7 (second); window 1 only tick 3 (tick 4 the expert stands)
+    assert s["moving"] == [4, 1] and s["policy_moves"] == [2, 1] and s["same_way"] == [1, 1]
+    # one window takes every tick; a phase that never comes gives nothing
+    assert shadow.onset_sums(phases, p, e, "intercept", "vy", 2, 1)["moving"] == [5]
+    assert shadow.onset_sums(phases, p, e, "brace", "vy", 2, 3) == {
+        "moving": [0, 0, 0], "policy_moves": [0, 0, 0], "same_way": [0, 0, 0], "first": []}
 
 
 def test_report_lists_each_family_field_and_phase():
