@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -88,6 +89,8 @@ class EvalConfig:
     expert_dims: tuple[str, ...] = ()      # in-process: these command fields come from the privileged
                                            # expert, forced into the policy's decode (GermPolicy.act)
     expert_replace: bool = False           # ... or decoded freely and only replaced in the command
+    expert_phases: tuple[str, ...] = ()    # ... only while the expert is in one of these phases (() = all)
+    expert_onset: float = 0.0              # ... only in the first this many seconds of each phase (0 = all of it)
     shadow: bool = False                   # in-process: the expert decides beside the policy at every
                                            # tick (not executed); agreement in results.md, shadow/*.csv
 
@@ -240,6 +243,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
         # or to be compared with it (--shadow).
         oracle = Expert(scene) if cfg.expert_dims or cfg.shadow else None
         forced_dims = [COMMAND_FIELDS.index(name) for name in cfg.expert_dims]
+        phase_began = [None, 0.0]   # the expert's phase and when it began (--expert-onset)
 
         def on_frame(t, rgb):
             if runtime.last_image_time is not None and t <= runtime.last_image_time + 1e-6:
@@ -259,7 +263,11 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
                 return runtime.decide(world.time)
             wanted = oracle.act(state)
             bins = action_tokenizer.encode(wanted)
-            cmd = runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims},
+            if oracle.phase != phase_began[0]:
+                phase_began[:] = [oracle.phase, world.time]
+            lends = ((not cfg.expert_phases or oracle.phase in cfg.expert_phases)
+                     and (not cfg.expert_onset or world.time - phase_began[1] < cfg.expert_onset - 1e-6))
+            cmd = runtime.decide(world.time, forced={d: int(bins[d]) for d in forced_dims} if lends else {},
                                  feed_forced=not cfg.expert_replace)
             if cfg.shadow:
                 for k, v in (("t", world.time), ("phase", oracle.phase), ("policy", cmd), ("expert", wanted)):
@@ -362,7 +370,10 @@ def report_meta(cfg: EvalConfig) -> dict:
     return {"driver": cfg.driver, "checkpoint": cfg.checkpoint, "split": cfg.split, "ros": cfg.ros,
             "latency_ms": cfg.latency_ms, "smooth_bins": cfg.smooth_bins, "beam_width": cfg.beam_width,
             "decide_hz": cfg.decide_hz, "ensemble": list(cfg.ensemble), "expert_dims": list(cfg.expert_dims),
-            "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None}
+            "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None,
+            # only when set, so that results written before these options still compare equal
+            **({"expert_phases": list(cfg.expert_phases)} if cfg.expert_phases else {}),
+            **({"expert_onset": cfg.expert_onset} if cfg.expert_onset else {})}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -389,7 +400,9 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
              f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}"
              f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}"
              f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}"
-             f"{' (replaced in the command, not decoded on)' if cfg.expert_replace else ''}, {wall_s:.0f} s wall", "",
+             f"{' (replaced in the command, not decoded on)' if cfg.expert_replace else ''}"
+             f"{' in its phases ' + ' '.join(cfg.expert_phases) if cfg.expert_phases else ''}"
+             f"{f', the first {cfg.expert_onset:g} s of each' if cfg.expert_onset else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
         lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
@@ -493,6 +506,12 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--expert-replace", action="store_true",
                     help="with --expert-dims: the policy decodes every dim itself and the expert's values "
                          "only replace those fields in its command (no later dim is conditioned on them)")
+    ap.add_argument("--expert-phases", nargs="+", default=[], metavar="PHASE",
+                    help="with --expert-dims: lend the fields only while the expert is in one of these phases "
+                         "(Expert.phase: search, walk, intercept, ...)")
+    ap.add_argument("--expert-onset", type=float, default=0.0, metavar="S",
+                    help="with --expert-dims: lend the fields only in the first S seconds of each of the "
+                         "expert's phases (0 = throughout): is it the phase's first decision that fails?")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -516,6 +535,13 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--shadow is for in-process policy runs")
     if a.expert_replace and not a.expert_dims:
         ap.error("--expert-replace needs --expert-dims")
+    if (a.expert_phases or a.expert_onset) and not a.expert_dims:
+        ap.error("--expert-phases and --expert-onset need --expert-dims")
+    from quard_sim.tasks.expert import PHASES
+    if set(a.expert_phases) - set(PHASES):
+        ap.error(f"--expert-phases: unknown {sorted(set(a.expert_phases) - set(PHASES))}; the expert's are {', '.join(PHASES)}")
+    if not (a.expert_onset >= 0 and math.isfinite(a.expert_onset)):
+        ap.error(f"--expert-onset must be >= 0 seconds, got {a.expert_onset}")
     if a.ros_rtf < 0:
         ap.error("--ros-rtf must be >= 0")
     if a.latency_ms and a.ros:
@@ -531,7 +557,8 @@ def parse_args(argv) -> EvalConfig:
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
                       ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
-                      expert_replace=a.expert_replace, shadow=a.shadow)
+                      expert_replace=a.expert_replace, expert_phases=tuple(dict.fromkeys(a.expert_phases)),
+                      expert_onset=a.expert_onset, shadow=a.shadow)
 
 
 def main(argv=None) -> int:

@@ -303,6 +303,56 @@ def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(t
     assert ev.parse_args(["--checkpoint", "c", "--expert-dims", "vx", "--expert-replace"]).expert_replace
 
 
+def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phases(tmp_path, monkeypatch):
+    import torch
+
+    from _germ_testing import never_terminates, small_config
+    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+    from quard_sim.tasks.expert import Expert
+
+    torch.manual_seed(0)
+    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
+                           tmp_path / "ckpt")
+    seen, lent = [], []
+    expert_act, policy_act = Expert.act, GermPolicy.act
+
+    def expert_spy(self, state):
+        cmd = expert_act(self, state)
+        seen.append((self.phase, state.t))
+        return cmd
+
+    def policy_spy(self, images, instruction, poses=None, forced=None):
+        lent.append(bool(forced))
+        return policy_act(self, images, instruction, forced=forced)
+
+    monkeypatch.setattr(Expert, "act", expert_spy)
+    monkeypatch.setattr(GermPolicy, "act", policy_spy)
+    ev._DRIVER.clear()
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "stop", "seed": 4, "timeout": 3.0}) + "\n")
+    cfg = ev.parse_args(["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0",
+                         "--out", str(tmp_path / "out"), "--expert-dims", "wz", "--expert-phases", "search",
+                         "--expert-onset", "0.5"])
+    ev.evaluate(cfg, progress=False)
+    # lent on a search tick less than 0.5 s after the search began: at 5 Hz its first three ticks
+    began, want = None, []
+    for phase, t in seen:
+        if began is None or phase != began[0]:
+            began = (phase, t)
+        want.append(phase == "search" and t - began[1] < 0.5 - 1e-6)
+    assert lent == want and 1 <= sum(want) < len(want)
+    report = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert (report["expert_phases"], report["expert_onset"]) == (["search"], 0.5)
+    assert "in its phases search, the first 0.5 s of each" in (tmp_path / "out" / "results.md").read_text()
+    # unset, they stay out of the record (results written before them compare equal)
+    plain = ev.report_meta(ev.parse_args(["--checkpoint", "c", "--expert-dims", "wz"]))
+    assert "expert_phases" not in plain and "expert_onset" not in plain
+    for bad in (["--expert-onset", "1"], ["--expert-phases", "search"], ["--expert-dims", "wz", "--expert-phases", "run"],
+                ["--expert-dims", "wz", "--expert-onset", "-1"], ["--expert-dims", "wz", "--expert-onset", "nan"]):
+        with pytest.raises(SystemExit):
+            ev.parse_args(["--checkpoint", "c", *bad])
+
+
 def test_shadow_records_the_expert_beside_the_policy_without_changing_the_episode(tmp_path, monkeypatch):
     import csv
 

@@ -7,7 +7,7 @@ import pytest
 
 from low_level_ctrl import command_space as cs
 from quard_sim.tasks import vocabulary as V
-from quard_sim.tasks.expert import Expert, ExpertConfig
+from quard_sim.tasks.expert import PHASES, Expert, ExpertConfig
 from quard_sim.tasks.instructions import with_words
 from quard_sim.tasks.kinematic_world import KinematicWorld
 from quard_sim.tasks.path_planner import Circle, GridPlanner, Rect, clearance
@@ -44,9 +44,11 @@ def scene_with(family, seed, speed=None, gait=None):
 @pytest.mark.parametrize("family", V.FAMILIES)
 def test_expert_succeeds_in_the_kinematic_world(family):
     for seed in range(6):
-        out, cmds, _ = rollout(make_scene(family, seed))
+        phases = []
+        out, cmds, _ = rollout(make_scene(family, seed), phases=phases)
         assert out.status == Status.SUCCESS, (family, seed, out)
         assert cmds[-1][I["terminate"]] == 1.0 and np.all(cmds[:-1, I["terminate"]] == 0.0)
+        assert set(phases) <= set(PHASES), set(phases) - set(PHASES)   # what germ eval --expert-phases accepts
 
 
 @pytest.mark.parametrize("gait", V.GAIT_WORDS)

@@ -156,6 +156,10 @@ def path_length(path) -> float:
     return sum(math.dist(a, b) for a, b in zip(path[:-1], path[1:]))
 
 
+# What ``Expert.phase`` can say it is doing (germ eval --shadow reports per phase).
+PHASES = ("start", "search", "walk", "face", "turn", "look", "intercept", "brace", "touch", "hold", "track")
+
+
 class Expert:
     """``Expert(scene).act(state) -> 12-d command`` (clamped to command_space's ranges)."""
 
