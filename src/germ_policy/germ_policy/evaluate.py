@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
-from low_level_ctrl.command_space import FIELDS as COMMAND_FIELDS
+from low_level_ctrl.command_space import FIELDS as COMMAND_FIELDS, stand
 from tqdm import tqdm
 
 FAMILIES = ("go_to", "go_avoid", "stop", "distinguish", "go_through")
@@ -91,6 +91,8 @@ class EvalConfig:
     expert_replace: bool = False           # ... or decoded freely and only replaced in the command
     expert_phases: tuple[str, ...] = ()    # ... only while the expert is in one of these phases (() = all)
     expert_onset: float = 0.0              # ... only in the first this many seconds of each phase (0 = all of it)
+    lend_stand: bool = False               # ... and those fields take the stand command's values, not the
+                                           # expert's: the policy made to wait (velocities 0) there
     shadow: bool = False                   # in-process: the expert decides beside the policy at every
                                            # tick (not executed); agreement in results.md, shadow/*.csv
 
@@ -262,7 +264,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
             if oracle is None:
                 return runtime.decide(world.time)
             wanted = oracle.act(state)
-            bins = action_tokenizer.encode(wanted)
+            bins = action_tokenizer.encode(stand(like=wanted) if cfg.lend_stand else wanted)
             if oracle.phase != phase_began[0]:
                 phase_began[:] = [oracle.phase, world.time]
             lends = ((not cfg.expert_phases or oracle.phase in cfg.expert_phases)
@@ -373,7 +375,8 @@ def report_meta(cfg: EvalConfig) -> dict:
             "expert_replace": cfg.expert_replace, "ros_rtf": cfg.ros_rtf if cfg.ros else None,
             # only when set, so that results written before these options still compare equal
             **({"expert_phases": list(cfg.expert_phases)} if cfg.expert_phases else {}),
-            **({"expert_onset": cfg.expert_onset} if cfg.expert_onset else {})}
+            **({"expert_onset": cfg.expert_onset} if cfg.expert_onset else {}),
+            **({"lend_stand": True} if cfg.lend_stand else {})}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -401,6 +404,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
              f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}"
              f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}"
              f"{' (replaced in the command, not decoded on)' if cfg.expert_replace else ''}"
+             f"{' set to standing still' if cfg.lend_stand else ''}"
              f"{' in its phases ' + ' '.join(cfg.expert_phases) if cfg.expert_phases else ''}"
              f"{f', the first {cfg.expert_onset:g} s of each' if cfg.expert_onset else ''}, {wall_s:.0f} s wall", "",
              "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
@@ -512,6 +516,9 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--expert-onset", type=float, default=0.0, metavar="S",
                     help="with --expert-dims: lend the fields only in the first S seconds of each of the "
                          "expert's phases (0 = throughout): is it the phase's first decision that fails?")
+    ap.add_argument("--lend-stand", action="store_true",
+                    help="with --expert-dims: those fields take the stand command's values (velocity 0) "
+                         "instead of the expert's: does the policy decide better after waiting?")
     a = ap.parse_args(argv)
     if a.driver == "policy" and not a.checkpoint:
         ap.error("--checkpoint is required with --driver policy")
@@ -535,8 +542,8 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--shadow is for in-process policy runs")
     if a.expert_replace and not a.expert_dims:
         ap.error("--expert-replace needs --expert-dims")
-    if (a.expert_phases or a.expert_onset) and not a.expert_dims:
-        ap.error("--expert-phases and --expert-onset need --expert-dims")
+    if (a.expert_phases or a.expert_onset or a.lend_stand) and not a.expert_dims:
+        ap.error("--expert-phases, --expert-onset and --lend-stand need --expert-dims")
     from quard_sim.tasks.expert import PHASES
     if set(a.expert_phases) - set(PHASES):
         ap.error(f"--expert-phases: unknown {sorted(set(a.expert_phases) - set(PHASES))}; the expert's are {', '.join(PHASES)}")
@@ -558,7 +565,7 @@ def parse_args(argv) -> EvalConfig:
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
                       ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
                       expert_replace=a.expert_replace, expert_phases=tuple(dict.fromkeys(a.expert_phases)),
-                      expert_onset=a.expert_onset, shadow=a.shadow)
+                      expert_onset=a.expert_onset, lend_stand=a.lend_stand, shadow=a.shadow)
 
 
 def main(argv=None) -> int:

@@ -307,7 +307,9 @@ def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phas
     import torch
 
     from _germ_testing import never_terminates, small_config
+    from germ_policy import action_tokenizer
     from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+    from low_level_ctrl import command_space as cs
     from quard_sim.tasks.expert import Expert
 
     torch.manual_seed(0)
@@ -322,7 +324,7 @@ def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phas
         return cmd
 
     def policy_spy(self, images, instruction, poses=None, forced=None):
-        lent.append(bool(forced))
+        lent.append(forced)
         return policy_act(self, images, instruction, forced=forced)
 
     monkeypatch.setattr(Expert, "act", expert_spy)
@@ -330,24 +332,31 @@ def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phas
     ev._DRIVER.clear()
     f = tmp_path / "one.jsonl"
     f.write_text(json.dumps({"family": "stop", "seed": 4, "timeout": 3.0}) + "\n")
-    cfg = ev.parse_args(["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0",
-                         "--out", str(tmp_path / "out"), "--expert-dims", "wz", "--expert-phases", "search",
-                         "--expert-onset", "0.5"])
-    ev.evaluate(cfg, progress=False)
+    cfg_args = ["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0",
+                "--expert-dims", "wz", "--expert-phases", "search", "--expert-onset", "0.5"]
+    ev.evaluate(ev.parse_args([*cfg_args, "--out", str(tmp_path / "out")]), progress=False)
     # lent on a search tick less than 0.5 s after the search began: at 5 Hz its first three ticks
     began, want = None, []
     for phase, t in seen:
         if began is None or phase != began[0]:
             began = (phase, t)
         want.append(phase == "search" and t - began[1] < 0.5 - 1e-6)
-    assert lent == want and 1 <= sum(want) < len(want)
+    assert [bool(f) for f in lent] == want and 1 <= sum(want) < len(want)
     report = json.loads((tmp_path / "out" / "results.json").read_text())
     assert (report["expert_phases"], report["expert_onset"]) == (["search"], 0.5)
     assert "in its phases search, the first 0.5 s of each" in (tmp_path / "out" / "results.md").read_text()
     # unset, they stay out of the record (results written before them compare equal)
     plain = ev.report_meta(ev.parse_args(["--checkpoint", "c", "--expert-dims", "wz"]))
-    assert "expert_phases" not in plain and "expert_onset" not in plain
-    for bad in (["--expert-onset", "1"], ["--expert-phases", "search"], ["--expert-dims", "wz", "--expert-phases", "run"],
+    assert "expert_phases" not in plain and "expert_onset" not in plain and "lend_stand" not in plain
+    # --lend-stand: the same ticks get the stand command's bin instead of the expert's search turn
+    lent.clear()
+    ev._DRIVER.clear()
+    ev.evaluate(ev.parse_args([*cfg_args, "--out", str(tmp_path / "stand"), "--lend-stand"]), progress=False)
+    wz, still = cs.INDEX["wz"], action_tokenizer.encode(cs.stand())[cs.INDEX["wz"]]
+    assert [f for f in lent if f] == [{wz: still}] * sum(want)
+    assert json.loads((tmp_path / "stand" / "results.json").read_text())["lend_stand"] is True
+    for bad in (["--expert-onset", "1"], ["--expert-phases", "search"], ["--lend-stand"],
+                ["--expert-dims", "wz", "--expert-phases", "run"],
                 ["--expert-dims", "wz", "--expert-onset", "-1"], ["--expert-dims", "wz", "--expert-onset", "nan"]):
         with pytest.raises(SystemExit):
             ev.parse_args(["--checkpoint", "c", *bad])
