@@ -95,6 +95,7 @@ class CollectConfig:
                                        # turns at most this far from it (ExpertConfig.watch_target)
     stop_track_gain: float = 0.0       # > 0: stop tracks the ball's sideways offset (ExpertConfig.stop_track_gain)
     stop_look_s: float = 0.0           # > 0: stop looks at the found ball this long first (ExpertConfig.stop_look)
+    stop_look_hold: bool = False       # ... holding its heading once it faces it (ExpertConfig.stop_look_hold)
     stop_bang_bang: float = 0.0        # > 0: stop steps at one speed per axis (ExpertConfig.stop_bang_bang)
     avoid_margin: float = 0.0          # m more room round go_avoid's obstacle (ExpertConfig.avoid_margin)
     avoid_side: str = ""               # left | right: go_avoid passes its obstacle on this side (ExpertConfig.avoid_side)
@@ -140,6 +141,8 @@ class CollectConfig:
             raise ValueError(f"stop_bang_bang must be in [0, 1] m, got {self.stop_bang_bang}")
         if not 0.0 <= self.stop_look_s <= 5.0:
             raise ValueError(f"stop_look_s must be in [0, 5] s, got {self.stop_look_s}")
+        if self.stop_look_hold and not self.stop_look_s:
+            raise ValueError("stop_look_hold needs stop_look_s > 0 (there is no look to hold still in)")
         if self.avoid_side not in ("", "left", "right"):
             raise ValueError(f"avoid_side must be 'left', 'right' or '', got {self.avoid_side!r}")
         if not 0.0 <= self.avoid_margin <= 1.0:   # also refuses NaN
@@ -196,7 +199,8 @@ def make_expert(scene, cfg: CollectConfig, **overrides):
     from quard_sim.tasks.expert import Expert, ExpertConfig
     return Expert(scene, ExpertConfig(watch_target=math.radians(cfg.watch_target_deg),
                                       stop_track_gain=cfg.stop_track_gain, avoid_margin=cfg.avoid_margin,
-                                      stop_look=cfg.stop_look_s, stop_bang_bang=cfg.stop_bang_bang,
+                                      stop_look=cfg.stop_look_s, stop_look_hold=cfg.stop_look_hold,
+                                      stop_bang_bang=cfg.stop_bang_bang,
                                       avoid_side=cfg.avoid_side, **overrides))
 
 
@@ -549,6 +553,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     ap.add_argument("--stop-look", type=float, default=d.stop_look_s, metavar="S",
                     help="stop: the expert stands facing the ball it found this many seconds before it "
                          "intercepts, so its history shows the ball's drift (ExpertConfig.stop_look; 0 = at once)")
+    ap.add_argument("--stop-look-hold", action="store_true",
+                    help="with --stop-look: once it faces the found ball the expert holds its heading for the "
+                         "rest of the look, so the ball's drift shows in the image (ExpertConfig.stop_look_hold)")
     ap.add_argument("--stop-bang-bang", type=float, default=d.stop_bang_bang, metavar="M",
                     help="stop: the expert intercepts at one speed per body axis (the speed word's, or still "
                          "within M of its goal on that axis), so its sidesteps fall on one vy bin "
@@ -583,7 +590,8 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
     return replace(d, dart=dart, families=families, drop_families=drop, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,
                    watch_target_deg=a.watch_target, stop_track_gain=a.stop_track_gain,
-                   stop_look_s=a.stop_look, stop_bang_bang=a.stop_bang_bang, avoid_margin=a.avoid_margin,
+                   stop_look_s=a.stop_look, stop_look_hold=a.stop_look_hold, stop_bang_bang=a.stop_bang_bang,
+                   avoid_margin=a.avoid_margin,
                    avoid_side=a.avoid_side or "", obstacle_height=a.obstacle_height, out=out, source=a.source, image_size=a.image_size, split=a.split,
                    max_seconds=a.max_seconds, gaits=tuple(g.strip() for g in a.gaits.split(",") if g.strip()))
 

@@ -309,3 +309,16 @@ def test_an_expert_option_reaches_every_expert_of_a_collection(tmp_path, flag, v
     for b in bad:
         with pytest.raises(ValueError, match=error):
             replace(cfg, **{field: b}).check()
+
+
+def test_stop_look_hold_reaches_the_experts_and_needs_a_look(tmp_path):
+    from germ_policy.collect import DartDriver, ExpertDriver, Job, parse_args
+    from quard_sim.tasks.scenes import make_scene
+
+    cfg = parse_args(["--stop-look", "1.0", "--stop-look-hold", "--families", "stop", "--out", str(tmp_path)]).check()
+    assert cfg.stop_look_hold and not parse_args([]).stop_look_hold
+    scene, job = make_scene("stop", 5), Job(0, "stop", 5)
+    for driver in (ExpertDriver, DartDriver):
+        assert driver(scene, job, cfg).expert.cfg.stop_look_hold
+    with pytest.raises(ValueError, match="stop_look_hold needs"):
+        replace(cfg, stop_look_s=0.0).check()

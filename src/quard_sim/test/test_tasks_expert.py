@@ -328,6 +328,27 @@ def test_looking_stop_expert_stands_facing_the_found_ball_before_it_intercepts()
     assert stopped >= 5
 
 
+def test_holding_look_keeps_the_heading_once_the_ball_is_faced():
+    """stop_look_hold: the look still starts by turning to face the ball, but once faced the robot
+    stands still, turn included, until the look ends (the plain look keeps re-centring it)."""
+    stopped, turned_plain = 0, 0
+    for seed in range(8):
+        scene = make_scene("stop", seed)
+        for hold in (True, False):
+            phases = []
+            out, cmds, _ = rollout(scene, cfg=ExpertConfig(stop_look=1.2, stop_look_hold=hold), phases=phases)
+            look = [i for i, p in enumerate(phases) if p == "look"]
+            assert len(look) == 6 and not cmds[look][:, [I["vx"], I["vy"]]].any()
+            wz = cmds[look, I["wz"]]
+            faced = next((k for k, w in enumerate(wz) if w == 0.0), len(wz))
+            if hold:
+                stopped += out.status == Status.SUCCESS
+                assert not wz[faced:].any(), wz
+            else:
+                turned_plain += bool(wz[faced:].any())
+    assert stopped >= 4 and turned_plain >= 1
+
+
 def test_bang_bang_stop_expert_steps_at_one_speed_per_axis_and_still_stops_balls():
     """stop_bang_bang: while it intercepts, each body-frame velocity is 0 or +-the speed word's
     (clamped to the command's range), so a sidestep is one vy value; it stops about as many balls."""

@@ -111,6 +111,10 @@ class ExpertConfig:
     # expert's first sidesteps; looking first makes them follow from frames the policy has.
     # 0: intercept at once.
     stop_look: float = 0.0
+    # With stop_look: once the found ball is faced, hold that heading for the rest of the look
+    # instead of turning to keep it centred, so its drift shows in the image itself rather than
+    # in the background swinging past (4 deg of face_tol are ~7 px at 128 px).
+    stop_look_hold: bool = False
     # m, > 0: stop's interception steps at one speed: forwards / sideways at the speed word's cruise
     # speed or not at all, each axis still while the goal is within this of the robot on it.  The
     # intercepting walk's body-frame velocity turns with the heading, so a sidestep spreads over
@@ -179,6 +183,7 @@ class Expert:
         self.seen_at = math.inf         # sim time the target was found (search ended)
         self.last_in_view = -math.inf   # sim time the target was last inside the camera's view
         self.hold_yaw: float | None = None  # stop_track_gain: the heading held while tracking
+        self.look_faced = False             # stop_look_hold: the found ball has been faced
         self.phase = "start"
 
     # ------------------------------------------------------------------ public
@@ -354,6 +359,9 @@ class Expert:
             return (*self._toward(pos, goal, cap=min(self.v_max, 0.3)), wz)
         if s.t - self.seen_at < self.cfg.stop_look - 1e-6:   # (5 Hz ticks sum inexactly)
             self.phase = "look"                        # let the history see the ball's drift first
+            if self.cfg.stop_look_hold and (self.look_faced or wz == 0.0):
+                self.look_faced = True                 # faced once: now keep still
+                return 0.0, 0.0, 0.0
             return 0.0, 0.0, wz
         if self.cfg.stop_track_gain > 0:
             return self._stop_track(s, b, wz)
