@@ -6,6 +6,18 @@ import pytest
 from germ_policy import evaluate as ev
 
 
+def _random_checkpoint(tmp_path):
+    """A small untrained germ that never ends an episode itself, saved under tmp_path/ckpt."""
+    import torch
+
+    from _germ_testing import never_terminates, small_config
+    from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
+
+    torch.manual_seed(0)
+    return save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
+                           tmp_path / "ckpt")
+
+
 def test_episodes_file_errors_name_the_line(tmp_path):
     f = tmp_path / "eps.jsonl"
     f.write_text('{"family": "go_to", "seed": 1}\n{"famly": "stop"}\n')
@@ -90,14 +102,9 @@ def test_failure_table_tells_spinning_and_walking_off_apart():
 
 @pytest.mark.parametrize("decide_hz", [5.0, 10.0])
 def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, monkeypatch, decide_hz):
-    import torch
+    from germ_policy.policies.germ.modeling_germ import GermPolicy
 
-    from _germ_testing import never_terminates, small_config
-    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
-
-    torch.manual_seed(0)
-    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
-                           tmp_path / "ckpt")
+    ckpt = _random_checkpoint(tmp_path)
     seen = []
     original = GermPolicy.act
 
@@ -254,17 +261,12 @@ def test_an_ego_motion_policy_gets_the_simulators_pose_at_each_history_frame(tmp
 
 
 def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(tmp_path, monkeypatch):
-    import torch
-
-    from _germ_testing import never_terminates, small_config
     from germ_policy import action_tokenizer
-    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+    from germ_policy.policies.germ.modeling_germ import GermPolicy
     from low_level_ctrl import command_space as cs
     from quard_sim.tasks.expert import Expert
 
-    torch.manual_seed(0)
-    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
-                           tmp_path / "ckpt")
+    ckpt = _random_checkpoint(tmp_path)
     expert_cmds, decisions = [], []
     expert_act, policy_act = Expert.act, GermPolicy.act
     monkeypatch.setattr(Expert, "act", lambda self, state: expert_cmds.append(expert_act(self, state)) or expert_cmds[-1])
@@ -304,17 +306,12 @@ def test_expert_dims_force_the_experts_bins_of_those_fields_into_each_decision(t
 
 
 def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phases(tmp_path, monkeypatch):
-    import torch
-
-    from _germ_testing import never_terminates, small_config
     from germ_policy import action_tokenizer
-    from germ_policy.policies.germ.modeling_germ import GermModel, GermPolicy, save_pretrained
+    from germ_policy.policies.germ.modeling_germ import GermPolicy
     from low_level_ctrl import command_space as cs
     from quard_sim.tasks.expert import Expert
 
-    torch.manual_seed(0)
-    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
-                           tmp_path / "ckpt")
+    ckpt = _random_checkpoint(tmp_path)
     seen, lent = [], []
     expert_act, policy_act = Expert.act, GermPolicy.act
 
@@ -365,16 +362,10 @@ def test_expert_phases_and_onset_lend_the_fields_only_at_the_start_of_those_phas
 def test_shadow_records_the_expert_beside_the_policy_without_changing_the_episode(tmp_path, monkeypatch):
     import csv
 
-    import torch
-
-    from _germ_testing import never_terminates, small_config
-    from germ_policy.policies.germ.modeling_germ import GermModel, save_pretrained
     from low_level_ctrl import command_space as cs
     from quard_sim.tasks.expert import Expert
 
-    torch.manual_seed(0)
-    ckpt = save_pretrained(never_terminates(GermModel(small_config("germ", pretrained_backbone=False))),
-                           tmp_path / "ckpt")
+    ckpt = _random_checkpoint(tmp_path)
     f = tmp_path / "one.jsonl"
     f.write_text(json.dumps({"family": "stop", "seed": 4, "timeout": 1.5}) + "\n")
     base = ["--checkpoint", str(ckpt), "--episodes-file", str(f), "--workers", "1", "--videos", "0"]
