@@ -544,9 +544,11 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--expert-replace needs --expert-dims")
     if (a.expert_phases or a.expert_onset or a.lend_stand) and not a.expert_dims:
         ap.error("--expert-phases, --expert-onset and --lend-stand need --expert-dims")
-    from quard_sim.tasks.expert import PHASES
-    if set(a.expert_phases) - set(PHASES):
-        ap.error(f"--expert-phases: unknown {sorted(set(a.expert_phases) - set(PHASES))}; the expert's are {', '.join(PHASES)}")
+    if a.expert_phases:   # (the expert's module loads MuJoCo: only when asked)
+        from quard_sim.tasks.expert import PHASES
+        if set(a.expert_phases) - set(PHASES):
+            ap.error(f"--expert-phases: unknown {sorted(set(a.expert_phases) - set(PHASES))}; "
+                     f"the expert's are {', '.join(PHASES)}")
     if not (a.expert_onset >= 0 and math.isfinite(a.expert_onset)):
         ap.error(f"--expert-onset must be >= 0 seconds, got {a.expert_onset}")
     if a.ros_rtf < 0:
