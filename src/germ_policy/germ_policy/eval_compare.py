@@ -6,7 +6,9 @@ than two independent samples would: most episodes both complete or both fail, an
 the discordant ones carry the difference.  This pairs the episodes of two sets of
 evaluation runs and reports, per family and overall, how many only A and only B
 completed, McNemar's z = (only B - only A) / sqrt(only A + only B) and the exact
-two-sided sign-test p (binomial, 1/2) over the discordant episodes.
+two-sided sign-test p (binomial, 1/2) over the discordant episodes, and a 95 % interval
+for the difference B - A in success rate (Agresti and Min's adjusted Wald interval for
+paired proportions: half an episode added to each cell of the 2 x 2 table).
 
     germ compare --a runs/base_1m runs/base_2m --b runs/new_1m runs/new_2m [--out compare.md]
 
@@ -56,6 +58,14 @@ class Paired:
         tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
         return min(1.0, 2 * tail)
 
+    def diff_ci95(self, z: float = 1.96) -> tuple[float, float]:
+        """95 % interval of B's success rate minus A's (Agresti & Min 2005: each of the four
+        cells + 0.5; the plain Wald interval collapses to a point when no episode is discordant)."""
+        b, c, n = self.only_b + 0.5, self.only_a + 0.5, self.episodes + 2
+        d = (b - c) / n
+        half = z * math.sqrt(max(0.0, (b + c) - (b - c) ** 2 / n)) / n
+        return max(-1.0, d - half), min(1.0, d + half)
+
 
 def load_results(paths) -> tuple[dict[tuple, bool], str, int]:
     """Episodes of the given eval folders -> ({key: success}, checkpoint label, invalid count)."""
@@ -99,18 +109,21 @@ def compare(a: dict[tuple, bool], b: dict[tuple, bool]) -> dict[str, Paired]:
 
 def report(table: dict[str, Paired], label_a: str, label_b: str, unpaired: int, invalid: int) -> str:
     lines = [f"A = {label_a}", f"B = {label_b}", "",
-             "| family | paired | A | B | only A | only B | z | exact p |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| family | paired | A | B | only A | only B | z | exact p | B - A, 95 % interval (points) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for f, t in table.items():
         name = "**all**" if f == "all" else f
+        lo, hi = t.diff_ci95()
         lines.append(f"| {name} | {t.episodes} | {t.a} ({100 * t.a / t.episodes:.1f}%) | "
                      f"{t.b} ({100 * t.b / t.episodes:.1f}%) | {t.only_a} | {t.only_b} | "
-                     f"{t.z:+.2f} | {t.p_exact:.3f} |")
+                     f"{t.z:+.2f} | {t.p_exact:.3f} | {100 * lo:+.0f} to {100 * hi:+.0f} |")
     t = table["all"]
     verdict = ("within chance" if t.p_exact >= 0.05 else
                f"{'B' if t.only_b > t.only_a else 'A'} ahead (p < 0.05)")
-    lines += ["", f"B - A: {t.b - t.a:+d} of {t.episodes} paired episodes, z = {t.z:+.2f}, "
-              f"exact p = {t.p_exact:.3f}: {verdict}."]
+    lo, hi = t.diff_ci95()
+    lines += ["", f"B - A: {t.b - t.a:+d} of {t.episodes} paired episodes "
+              f"({100 * (t.b - t.a) / t.episodes:+.1f} points, 95 % interval {100 * lo:+.1f} to {100 * hi:+.1f}), "
+              f"z = {t.z:+.2f}, exact p = {t.p_exact:.3f}: {verdict}."]
     if unpaired or invalid:
         lines.append(f"Left out: {unpaired} episode(s) run by one side only, {invalid} that could not be grounded.")
     return "\n".join(lines) + "\n"

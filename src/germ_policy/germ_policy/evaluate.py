@@ -310,19 +310,43 @@ def family_order(families) -> list[str]:
     return sorted(set(families), key=lambda f: FAMILIES.index(f) if f in FAMILIES else len(FAMILIES))
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % at z = 1.96).
+
+    Why Wilson: with 20-40 episodes per family the rates sit near 0 or 1, where the normal
+    approximation's interval leaves [0, 1] or shrinks to nothing (0 of 20 is not "0 % ± 0")."""
+    if n <= 0 or not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n and n > 0, got {successes} of {n}")
+    p, z2 = successes / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def summarise(results: list[dict]) -> dict:
-    """Per-family rates; episodes whose instruction could not be grounded are counted apart."""
+    """Per-family rates with their 95 % intervals; episodes whose instruction could not be
+    grounded are counted apart.  The mean's interval is the pooled episodes' one, which is the
+    mean's own only when every family ran as many episodes (otherwise it is None)."""
     invalid = [r for r in results if r["status"] == "invalid"]
     results = [r for r in results if r["status"] != "invalid"]
     fams = family_order(r["family"] for r in results)
     rates = {}
     for f in fams:
         rs = [r for r in results if r["family"] == f]
-        rates[f] = {"episodes": len(rs), "successes": sum(r["success"] for r in rs),
-                    "success_rate": sum(r["success"] for r in rs) / len(rs)}
+        k = sum(bool(r["success"]) for r in rs)
+        rates[f] = {"episodes": len(rs), "successes": k, "success_rate": k / len(rs),
+                    "ci95": [round(v, 4) for v in wilson_interval(k, len(rs))]}
     mean = sum(v["success_rate"] for v in rates.values()) / max(1, len(rates))
-    return {"per_family": rates, "mean_success_rate": mean, "episodes": len(results) + len(invalid),
-            "invalid_episodes": len(invalid)}
+    even = len({v["episodes"] for v in rates.values()}) == 1
+    mean_ci = ([round(v, 4) for v in wilson_interval(sum(v["successes"] for v in rates.values()), len(results))]
+               if even else None)
+    return {"per_family": rates, "mean_success_rate": mean, "mean_ci95": mean_ci,
+            "episodes": len(results) + len(invalid), "invalid_episodes": len(invalid)}
+
+
+def percent_interval(ci) -> str:
+    """[0.57, 0.84] -> '57–84%' (markdown tables); None -> '–'."""
+    return f"{100 * ci[0]:.0f}–{100 * ci[1]:.0f}%" if ci else "–"
 
 
 WALKED_OFF_M = 2.0
@@ -407,10 +431,14 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
              f"{' set to standing still' if cfg.lend_stand else ''}"
              f"{' in its phases ' + ' '.join(cfg.expert_phases) if cfg.expert_phases else ''}"
              f"{f', the first {cfg.expert_onset:g} s of each' if cfg.expert_onset else ''}, {wall_s:.0f} s wall", "",
-             "| family | episodes | successes | success rate |", "| --- | ---: | ---: | ---: |"]
+             "| family | episodes | successes | success rate | 95 % interval |", "| --- | ---: | ---: | ---: | ---: |"]
     for f, v in summary["per_family"].items():
-        lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% |")
-    lines.append(f"| **mean** | | | **{100 * summary['mean_success_rate']:.0f}%** |")
+        lines.append(f"| {f} | {v['episodes']} | {v['successes']} | {100 * v['success_rate']:.0f}% | "
+                     f"{percent_interval(v['ci95'])} |")
+    lines.append(f"| **mean** | | | **{100 * summary['mean_success_rate']:.0f}%** | "
+                 f"{percent_interval(summary['mean_ci95'])} |")
+    lines += ["", "95 % interval: Wilson's, of the episodes' success (the mean's: of all episodes pooled). "
+              "Two policies on the same episodes differ by chance far less: `germ compare` pairs them."]
     if summary["invalid_episodes"]:
         lines += ["", f"{summary['invalid_episodes']} episode(s) had instructions that could not be grounded "
                   "(see results.json)."]
@@ -420,13 +448,16 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
     (out / "results.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.2))
     fams = list(summary["per_family"])
-    ax.bar(fams, [100 * summary["per_family"][f]["success_rate"] for f in fams], color="#3b7dd8")
-    ax.set_ylim(0, 100)
-    ax.set_ylabel("success rate (%)")
+    pf = summary["per_family"]
+    rates = [100 * pf[f]["success_rate"] for f in fams]
+    err = [[r - 100 * pf[f]["ci95"][0] for f, r in zip(fams, rates)],
+           [100 * pf[f]["ci95"][1] - r for f, r in zip(fams, rates)]]
+    ax.bar(fams, rates, color="#3b7dd8", yerr=err, capsize=4, ecolor="#555555")
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("success rate (%), 95 % interval")
     ax.set_title(f"{Path(label).name} - {cfg.split}")
     for i, f in enumerate(fams):
-        ax.text(i, 100 * summary["per_family"][f]["success_rate"] + 2,
-                f"{summary['per_family'][f]['successes']}/{summary['per_family'][f]['episodes']}", ha="center")
+        ax.text(i + 0.08, rates[i] + 2, f"{pf[f]['successes']}/{pf[f]['episodes']}", ha="left")
     fig.tight_layout()
     fig.savefig(out / "success.png", dpi=120)
     plt.close(fig)

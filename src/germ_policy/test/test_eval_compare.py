@@ -44,6 +44,26 @@ def test_a_lopsided_difference_is_called_significant():
     assert t.z == pytest.approx(11 / 13 ** 0.5)
 
 
+def test_the_paired_difference_gets_an_interval_that_excludes_zero_only_when_lopsided(capsys, tmp_path):
+    lopsided, even = cmp.Paired(only_a=1, only_b=12, episodes=40), cmp.Paired(only_a=6, only_b=7, episodes=40)
+    lo, hi = lopsided.diff_ci95()
+    assert 0 < lo < 11 / 40 < hi                       # p < 0.05 above, and the interval leaves 0 out
+    lo, hi = even.diff_ci95()
+    assert lo < 0 < 1 / 40 < hi
+    # no discordant episode: not a point at 0 (the plain Wald interval would be), but symmetric round it
+    lo, hi = cmp.Paired(episodes=20, a=10, b=10).diff_ci95()
+    assert lo == pytest.approx(-hi) and hi > 0.05
+    # by hand: b~ = 8.5, c~ = 2.5, n~ = 22 -> 6/22 +- 1.96 sqrt(11 - 36/22) / 22
+    assert cmp.Paired(only_a=2, only_b=8, episodes=20).diff_ci95() == pytest.approx((0.0001, 0.5454), abs=1e-3)
+    assert cmp.Paired(only_b=30, episodes=30).diff_ci95()[1] <= 1.0
+    a = write_eval(tmp_path / "a", {("go_to", s): s < 7 for s in range(20)}, "x")
+    b = write_eval(tmp_path / "b", {("go_to", s): s < 5 or 7 <= s < 15 for s in range(20)}, "y")
+    assert cmp.main(["--a", str(a), "--b", str(b)]) == 0
+    text = capsys.readouterr().out
+    assert "| go_to | 20 | 7 (35.0%) | 13 (65.0%) | 2 | 8 | +1.90 | 0.109 | +0 to +55 |" in text
+    assert "(+30.0 points, 95 % interval +0.0 to +54.5)" in text
+
+
 def test_runs_without_shared_episodes_or_results_are_refused(tmp_path, capsys):
     a = write_eval(tmp_path / "a", {("go_to", 1): True}, "x")
     b = write_eval(tmp_path / "b", {("go_to", 2): True}, "y")

@@ -80,6 +80,36 @@ def test_evaluation_runs_exactly_the_episodes_of_the_file(tmp_path):
     assert ev.load_episodes_file(tmp_path / "out" / "episodes.jsonl") == ev.load_episodes_file(f)
 
 
+def test_wilson_interval_matches_the_textbook_values_and_stays_inside_0_1():
+    # 0 of 20: the upper end is z^2 / (n + z^2) = 0.1611; 10 of 20: 0.2993-0.7007
+    assert ev.wilson_interval(0, 20) == pytest.approx((0.0, 0.1611), abs=1e-4)
+    assert ev.wilson_interval(10, 20) == pytest.approx((0.2993, 0.7007), abs=1e-4)
+    assert ev.wilson_interval(20, 20) == pytest.approx((0.8389, 1.0), abs=1e-4)
+    lo40, hi40 = ev.wilson_interval(29, 40)
+    lo400, hi400 = ev.wilson_interval(290, 400)
+    assert lo40 < lo400 < 0.725 < hi400 < hi40          # ten times the episodes, a narrower interval
+    for bad in ((3, 2), (-1, 5), (0, 0)):
+        with pytest.raises(ValueError):
+            ev.wilson_interval(*bad)
+
+
+def test_reports_give_each_rate_its_interval_and_the_mean_one_only_for_even_families(tmp_path):
+    def res(family, ok):
+        return {"family": family, "seed": 0, "instruction": "x", "status": "success" if ok else "timeout",
+                "success": ok}
+    even = [res("go_to", i < 10) for i in range(20)] + [res("stop", False) for _ in range(20)]
+    s = ev.summarise(even)
+    assert s["per_family"]["go_to"]["ci95"] == pytest.approx([0.2993, 0.7007], abs=1e-4)
+    assert s["per_family"]["stop"]["ci95"] == pytest.approx([0.0, 0.1611], abs=1e-4)
+    assert s["mean_success_rate"] == 0.25 and s["mean_ci95"] == pytest.approx(list(ev.wilson_interval(10, 40)), abs=1e-4)
+    uneven = ev.summarise(even[:30])                     # 20 go_to, 10 stop: pooled is not the mean
+    assert uneven["mean_ci95"] is None and uneven["mean_success_rate"] == 0.25
+    ev.write_reports(tmp_path, ev.EvalConfig(driver="expert", out=tmp_path), even, 1.0)
+    md = (tmp_path / "results.md").read_text()
+    assert "| go_to | 20 | 10 | 50% | 30–70% |" in md and "| stop | 20 | 0 | 0% | 0–16% |" in md
+    assert json.loads((tmp_path / "results.json").read_text())["per_family"]["stop"]["ci95"][1] == 0.1611
+
+
 def test_failure_table_tells_spinning_and_walking_off_apart():
     def ep(status, spin, min_d, final_d, family="go_through"):
         return {"family": family, "status": status, "success": status == "success",
