@@ -65,6 +65,9 @@ class PerturbConfig:
     wrong_target_s: tuple[float, float] = (2.0, 6.0)  # for this long, starting in the first 40 %
 
 
+DART_FIELDS = ("vx", "vy", "wz")    # the command fields DartConfig.noise drifts, in its order
+
+
 @dataclass
 class DartConfig:
     """The disturbance DART injects into the expert's executed commands."""
@@ -544,6 +547,9 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
                     help="dart: multiply the drift's standard deviations (0 = the expert, delayed)")
     ap.add_argument("--dart-delay", type=int, default=d.dart.max_delay_ticks,
                     help="dart: each episode executes 0..N policy ticks late (0 = no delay)")
+    ap.add_argument("--dart-fields", default=",".join(DART_FIELDS), metavar="FIELDS",
+                    help="dart: the comma-separated velocity fields that drift (default: vx,vy,wz; e.g. vx,vy "
+                         "drifts the path but never the heading); the others execute the expert's own")
     ap.add_argument("--watch-target", type=float, default=d.watch_target_deg, metavar="DEG",
                     help="the expert walks crabwise facing its target while its path turns at most DEG "
                          "from it (0 = it faces along its path; ExpertConfig.watch_target)")
@@ -585,7 +591,13 @@ def parse_args(argv: list[str] | None) -> CollectConfig:
         ap.error(f"--dart-scale must be >= 0, got {a.dart_scale}")
     if a.dart_delay < 0:
         ap.error(f"--dart-delay must be >= 0, got {a.dart_delay}")
-    dart = replace(d.dart, noise=tuple(a.dart_scale * x for x in d.dart.noise), max_delay_ticks=a.dart_delay)
+    fields = tuple(f.strip() for f in a.dart_fields.split(",") if f.strip())
+    if not fields or set(fields) - set(DART_FIELDS):
+        ap.error(f"--dart-fields takes some of {','.join(DART_FIELDS)}, got {a.dart_fields!r}")
+    # A field left out gets zero drift; its random draws still happen, so the fields kept drift
+    # exactly as they would with all three.
+    dart = replace(d.dart, max_delay_ticks=a.dart_delay,
+                   noise=tuple(a.dart_scale * x * (f in fields) for x, f in zip(d.dart.noise, DART_FIELDS)))
     drop = tuple(f.strip() for f in a.drop_families.split(",") if f.strip())
     return replace(d, dart=dart, families=families, drop_families=drop, episodes=a.episodes, workers=a.workers, seed=a.seed, shard=a.shard,
                    driver=driver, policy=a.policy, beta=a.beta, label_memory_s=a.label_memory_s,

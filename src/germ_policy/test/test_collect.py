@@ -246,6 +246,12 @@ def test_dart_driver_executes_a_drifted_expert_and_records_its_clean_labels(tmp_
     assert np.abs(executed_vs_label[moving]).max() > 0.05          # the drift is executed ...
     assert np.allclose(a.commands[:, 3:11], a.expert_commands[:, 3:11])  # ... on velocities only
 
+    # the heading left alone (--dart-fields vx,vy): wz is the expert's, vx / vy drift as with all three
+    _, path = steps_of("path", dart=replace(CollectConfig().dart, noise=CollectConfig().dart.noise[:2] + (0.0,),
+                                              max_delay_ticks=0))
+    assert np.allclose(path.commands[:, 2], path.expert_commands[:, 2])
+    assert np.abs(path.commands[:, :2] - path.expert_commands[:, :2]).max() > 0.05
+
     _, still = steps_of("clean", dart=replace(CollectConfig().dart, noise=(0.0, 0.0, 0.0), max_delay_ticks=0))
     assert np.allclose(still.commands, still.expert_commands)     # no disturbance: the expert itself
     ds = EpisodeDataset(tmp_path / "a", progress=False)
@@ -260,7 +266,9 @@ def test_dart_options_scale_the_drift_and_set_the_delay():
     assert np.allclose(cfg.dart.noise, np.array(CollectConfig().dart.noise) * 0.5)
     assert cfg.dart.max_delay_ticks == 0
     assert parse_args(["--driver", "dart"]).dart == CollectConfig().dart
-    for bad in (["--dart-delay", "-1"], ["--dart-scale", "nan"]):
+    path_only = parse_args(["--driver", "dart", "--dart-scale", "0.5", "--dart-fields", "vx,vy"]).dart.noise
+    assert path_only[2] == 0 and np.allclose(path_only[:2], np.array(CollectConfig().dart.noise[:2]) * 0.5)
+    for bad in (["--dart-delay", "-1"], ["--dart-scale", "nan"], ["--dart-fields", "vx,roll"], ["--dart-fields", ","]):
         with pytest.raises(SystemExit):
             parse_args(["--driver", "dart", *bad])
 
