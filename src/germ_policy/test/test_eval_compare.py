@@ -47,7 +47,7 @@ def test_a_lopsided_difference_is_called_significant():
 def test_the_paired_difference_gets_an_interval_that_excludes_zero_only_when_lopsided(capsys, tmp_path):
     lopsided, even = cmp.Paired(only_a=1, only_b=12, episodes=40), cmp.Paired(only_a=6, only_b=7, episodes=40)
     lo, hi = lopsided.diff_ci95()
-    assert 0 < lo < 11 / 40 < hi                       # p < 0.05 above, and the interval leaves 0 out
+    assert 0 < lo < 11 / 40 < hi                       # p < 0.05 (the test above): the interval leaves 0 out
     lo, hi = even.diff_ci95()
     assert lo < 0 < 1 / 40 < hi
     # no discordant episode: not a point at 0 (the plain Wald interval would be), but symmetric round it
