@@ -99,6 +99,9 @@ class TrainConfig:
     steps: int = 1000
     batch_size: int = 16               # global batch, split across DDP ranks
     lr: float = 3e-4
+    encoder_lr_scale: float = 1.0      # the pretrained EfficientNet's trainable layers learn at this share of lr
+                                       # (FiLM, TokenLearner and the decoder at lr): newly unfrozen ImageNet
+                                       # blocks (--set frozen_blocks=N) are then not torn up by the first steps
     weight_decay: float = 0.01
     warmup_steps: int = 50
     min_lr_fraction: float = 0.1       # cosine decay to this fraction of lr
@@ -410,13 +413,23 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (cfg.min_lr_fraction + (1 - cfg.min_lr_fraction) * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
 
 
+BACKBONE_PREFIX = "encoder.net."   # the pretrained EfficientNet inside the model (FiLM lives beside it)
+
+
 def make_optimizer(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
-    decay, no_decay = [], []
+    """AdamW; matrices decay, biases / norms / embeddings do not.  Each group carries an ``lr_scale``
+    that the training loop multiplies into the schedule's lr: ``encoder_lr_scale`` for the backbone's
+    trainable layers (separate groups only when it is not 1, so runs saved before it resume)."""
+    groups: dict[tuple[bool, bool], list] = {}
+    split = cfg.encoder_lr_scale != 1.0
     for name, p in module.named_parameters():
         if p.requires_grad:
-            (decay if p.ndim >= 2 and "embed" not in name else no_decay).append(p)
-    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                              {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+            backbone = split and BACKBONE_PREFIX in name
+            groups.setdefault((p.ndim >= 2 and "embed" not in name, backbone), []).append(p)
+    return torch.optim.AdamW(
+        [{"params": groups.get((decay, backbone), []), "weight_decay": cfg.weight_decay if decay else 0.0,
+          "lr_scale": cfg.encoder_lr_scale if backbone else 1.0}
+         for backbone in ((False, True) if split else (False,)) for decay in (True, False)], lr=cfg.lr)
 
 
 # ------------------------------------------------------------------------- checkpoints
@@ -722,7 +735,7 @@ def train(cfg: TrainConfig) -> Path:
     for step, batch in enumerate(loader, start=start):
         torch.manual_seed(cfg.seed * 1_000_003 + step * 7919 + rank)  # MoE gate noise, dropout
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, cfg)
+            g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
         text = text_encoder.encode(batch["instruction"]).to(device)
         args = [batch[k].to(device) for k in ("images", "actions", "reward", "done", "mc_return")]
         images, actions, reward, done, mc = args
@@ -773,7 +786,7 @@ def train(cfg: TrainConfig) -> Path:
 # TrainConfig fields that are plain --options of the same name.
 _INT_OPTIONS = ("steps", "batch_size", "warmup_steps", "seed", "log_every", "save_every", "workers", "keep_checkpoints",
                 "cache_episodes", "neighbour_bins")
-_FLOAT_OPTIONS = ("lr", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
+_FLOAT_OPTIONS = ("lr", "encoder_lr_scale", "weight_decay", "gamma", "alpha", "target_tau", "aux_weight", "grounding_weight",
                   "swap_grounding_weight", "pass_weight", "keyframe_weight", "bc_weight", "grad_clip", "mc_mix")
 
 
@@ -832,6 +845,8 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         p.error(str(exc))
     if a.bc_weight < 0:
         p.error("--bc-weight must be >= 0")
+    if not 0.0 < a.encoder_lr_scale <= 1.0:
+        p.error("--encoder-lr-scale must be in (0, 1]")
     if a.sidestep_keyframes and a.keyframe_weight == 1.0:
         p.error("--sidestep-keyframes marks keyframes; give them a --keyframe-weight other than 1")
     mirror = [f.strip() for f in a.mirror.split(",") if f.strip()]

@@ -126,6 +126,9 @@ def test_cli_rejects_bad_options(tmp_path):
     with pytest.raises(SystemExit):
         parse_args(["--model", "rt1", "--mc-mix", "0.5"])   # imitation has no TD target
     assert parse_args(["--mc-mix", "0.5"]).mc_mix == 0.5 and TrainConfig().mc_mix == 0.0
+    for bad in ("0", "1.5"):
+        with pytest.raises(SystemExit):
+            parse_args(["--encoder-lr-scale", bad])
     with pytest.raises(SystemExit):
         parse_args(["--sidestep-keyframes"])                 # flags keyframes that weigh nothing
     assert parse_args(["--sidestep-keyframes", "--keyframe-weight", "10"]).sidestep_keyframes
@@ -222,6 +225,34 @@ def test_init_fine_tunes_from_a_checkpoints_weights(tmp_path, text_cache):
     other = subprocess.run(trainer_cmd(tmp_path / "other", text_cache, "--steps", "1", "--init", str(base),
                                        "--model", "rt1"), env=env, capture_output=True, text=True, timeout=300)
     assert other.returncode != 0 and "its model config differs" in other.stderr
+
+
+def test_encoder_lr_scale_slows_only_the_pretrained_backbone_and_resumes(tmp_path, text_cache):
+    """--encoder-lr-scale S: the EfficientNet's trainable layers take steps S times as large as
+    without it, everything else the same steps; the extra optimizer groups survive a resume."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = tmp_path / "base"
+    subprocess.run(trainer_cmd(base, text_cache, "--steps", "1", "--lr", "0"), check=True, env=env,
+                   capture_output=True, timeout=300)
+    moved = {}
+    for scale in ("1", "0.01"):
+        run = tmp_path / f"s{scale}"
+        subprocess.run(trainer_cmd(run, text_cache, "--steps", "2", "--init", str(base), "--encoder-lr-scale", scale),
+                       check=True, env=env, capture_output=True, timeout=300)
+        a, b = final_weights(base), final_weights(run)
+        moved[scale] = {part: sum((b[k] - a[k]).abs().sum().item() for k in a if k.startswith(prefix))
+                        for part, prefix in (("backbone", "encoder.net."), ("film", "encoder.films."),
+                                             ("decoder", "decoder."))}
+    assert moved["1"]["backbone"] > 0 and moved["1"]["film"] > 0
+    ratio = moved["0.01"]["backbone"] / moved["1"]["backbone"]
+    assert 0.002 < ratio < 0.05, ratio          # Adam's early steps scale with the lr
+    for part in ("film", "decoder"):
+        assert moved["0.01"][part] == pytest.approx(moved["1"][part], rel=0.3)
+    resumed = subprocess.run(trainer_cmd(tmp_path / "s0.01", text_cache, "--steps", "3", "--init", str(base),
+                                         "--encoder-lr-scale", "0.01", "--resume"),
+                             env=env, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert latest_step(tmp_path / "s0.01") == 3
 
 
 def test_keyframe_weight_weighs_the_flagged_steps():
