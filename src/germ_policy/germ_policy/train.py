@@ -100,8 +100,8 @@ class TrainConfig:
     batch_size: int = 16               # global batch, split across DDP ranks
     lr: float = 3e-4
     encoder_lr_scale: float = 1.0      # the pretrained EfficientNet's trainable layers learn at this share of lr
-                                       # (FiLM, TokenLearner and the decoder at lr): newly unfrozen ImageNet
-                                       # blocks (--set frozen_blocks=N) are then not torn up by the first steps
+                                       # (FiLM, TokenLearner and the decoder at lr), so that newly unfrozen
+                                       # ImageNet blocks (--set frozen_blocks=N) move less than fresh layers
     weight_decay: float = 0.01
     warmup_steps: int = 50
     min_lr_fraction: float = 0.1       # cosine decay to this fraction of lr
