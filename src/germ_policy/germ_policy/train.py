@@ -420,16 +420,14 @@ def make_optimizer(module: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer
     """AdamW; matrices decay, biases / norms / embeddings do not.  Each group carries an ``lr_scale``
     that the training loop multiplies into the schedule's lr: ``encoder_lr_scale`` for the backbone's
     trainable layers (separate groups only when it is not 1, so runs saved before it resume)."""
-    groups: dict[tuple[bool, bool], list] = {}
     split = cfg.encoder_lr_scale != 1.0
+    keys = [(decay, backbone) for backbone in ((False, True) if split else (False,)) for decay in (True, False)]
+    params: dict[tuple[bool, bool], list] = {k: [] for k in keys}
     for name, p in module.named_parameters():
         if p.requires_grad:
-            backbone = split and BACKBONE_PREFIX in name
-            groups.setdefault((p.ndim >= 2 and "embed" not in name, backbone), []).append(p)
-    return torch.optim.AdamW(
-        [{"params": groups.get((decay, backbone), []), "weight_decay": cfg.weight_decay if decay else 0.0,
-          "lr_scale": cfg.encoder_lr_scale if backbone else 1.0}
-         for backbone in ((False, True) if split else (False,)) for decay in (True, False)], lr=cfg.lr)
+            params[(p.ndim >= 2 and "embed" not in name, split and BACKBONE_PREFIX in name)].append(p)
+    return torch.optim.AdamW([{"params": params[k], "weight_decay": cfg.weight_decay if k[0] else 0.0,
+                               "lr_scale": cfg.encoder_lr_scale if k[1] else 1.0} for k in keys], lr=cfg.lr)
 
 
 # ------------------------------------------------------------------------- checkpoints

@@ -253,6 +253,9 @@ def test_encoder_lr_scale_slows_only_the_pretrained_backbone_and_resumes(tmp_pat
                              env=env, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert latest_step(tmp_path / "s0.01") == 3
+    ckpt = json.loads((tmp_path / "s0.01" / "latest.json").read_text())["checkpoint"]
+    groups = json.loads((tmp_path / "s0.01" / ckpt / "trainer.json").read_text())["param_groups"]
+    assert sorted(g["lr_scale"] for g in groups) == [0.01, 0.01, 1.0, 1.0]
 
 
 def test_keyframe_weight_weighs_the_flagged_steps():
