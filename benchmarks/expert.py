@@ -77,6 +77,8 @@ def main() -> None:
     ap.add_argument("--stop-bang-bang", type=float, default=0.0, metavar="M",
                     help="ExpertConfig.stop_bang_bang: stop steps at one speed per axis, still within this of "
                          "the goal (0 = straight at it)")
+    ap.add_argument("--stop-pursue", action="store_true",
+                    help="ExpertConfig.stop_pursue: stop walks straight at the ball it sees (default: intercepts)")
     ap.add_argument("--stop-look-hold", action="store_true",
                     help="ExpertConfig.stop_look_hold: with --stop-look, hold the heading once the ball is faced")
     ap.add_argument("--stop-look", type=float, default=0.0, metavar="S",
@@ -92,7 +94,7 @@ def main() -> None:
         ap.error(f"--avoid-margin must be in [0, 1] m, got {a.avoid_margin}")
     expert_cfg = ExpertConfig(watch_target=math.radians(a.watch_target), stop_track_gain=a.stop_track_gain,
                               avoid_margin=a.avoid_margin, stop_look=a.stop_look, stop_look_hold=a.stop_look_hold,
-                              stop_bang_bang=a.stop_bang_bang,
+                              stop_bang_bang=a.stop_bang_bang, stop_pursue=a.stop_pursue,
                               avoid_side=a.avoid_side)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     families, gaits, speeds = (s.split(",") for s in (a.families, a.gaits, a.speeds))

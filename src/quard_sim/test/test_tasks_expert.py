@@ -374,3 +374,25 @@ def test_bang_bang_stop_expert_steps_at_one_speed_per_axis_and_still_stops_balls
     assert moving > 20
     assert len(sidesteps) <= 2 * len(V.SPEED_WORDS)            # one value per side and speed word
     assert stopped >= plain_stopped - 2 and stopped >= 5
+
+
+def test_pursuing_stop_expert_walks_at_the_ball_it_sees_and_never_intercepts():
+    """stop_pursue: every pursuing command heads at where the ball is now (its bearing, which one
+    frame shows), turning towards it; the interception's look-ahead goal is never used."""
+    pursued, stopped = 0, 0
+    for seed in range(10):
+        scene = make_scene("stop", seed)
+        phases = []
+        out, cmds, states = rollout(scene, cfg=ExpertConfig(stop_pursue=True), phases=phases)
+        stopped += out.status == Status.SUCCESS
+        assert "intercept" not in phases
+        for p, c, st in zip(phases, cmds, states):
+            if p != "pursue" or math.hypot(c[I["vx"]], c[I["vy"]]) < 1e-6:
+                continue
+            pursued += 1
+            b = bearing(st, st.ball_xy)
+            assert abs(math.remainder(math.atan2(c[I["vy"]], c[I["vx"]]) - b, math.tau)) < math.radians(2), (seed, b)
+            if abs(b) > ExpertConfig().face_tol:
+                assert np.sign(c[I["wz"]]) == np.sign(b)
+    assert pursued > 50
+    assert stopped >= 8      # kinematic balls; in MuJoCo 40 % of 40 (the interception 82.5 %)

@@ -24,7 +24,8 @@ image memory is searched for again.
 
 With ``watch_target`` the expert walks its go_to / go_avoid / go_through paths crabwise,
 facing the target, so that what it walks towards stays in the camera's view.  With
-``stop_track_gain`` stop steps towards where the ball is now instead of intercepting it.
+``stop_track_gain`` stop steps towards where the ball is now instead of intercepting it, and
+with ``stop_pursue`` it walks straight at it.
 
 Speed word -> cruise speed and turn rate (vocabulary.SPEED_WORDS / TURN_RATES);
 gait word -> theta1..3 (command_space.GAITS).  terminate = 1 once the
@@ -122,6 +123,14 @@ class ExpertConfig:
     # (the policy steps on a third of the ticks the expert does); at one speed per word and side
     # it falls on one bin.  0: walk straight at the goal, slowing near it.
     stop_bang_bang: float = 0.0
+    # True: stop pursues instead of intercepting: once it has found the rolling ball it walks
+    # straight at where the ball is now, facing it, and braces as the interception does once the
+    # ball's line comes through it.  Every command then follows from the ball's place in the
+    # current frame (its bearing, and its size for how near it is); the interception's goal is
+    # where the ball *will be*, which policies trained on it guessed (the side at chance).  The
+    # pursuit lags the roll: it stops 40 % of 40 MuJoCo balls, the interception 82.5 %.
+    # False: intercept.
+    stop_pursue: bool = False
     # m added to the planner's inflation round go_avoid's obstacle only (tunnels and the other
     # families keep the default: a wider inflation closes a tunnel's 0.9 m passage).  The policy
     # touched the obstacle in 15 of its 25 failed go_avoid episodes; trained on demos with 0.3 m
@@ -161,7 +170,8 @@ def path_length(path) -> float:
 
 
 # What ``Expert.phase`` can say it is doing (germ eval --shadow reports per phase).
-PHASES = ("start", "search", "walk", "face", "turn", "look", "intercept", "brace", "touch", "hold", "track")
+PHASES = ("start", "search", "walk", "face", "turn", "look", "intercept", "brace", "touch", "hold", "track",
+          "pursue")
 
 
 class Expert:
@@ -373,6 +383,9 @@ class Expert:
         if 0.0 < tau_close < self.cfg.brace_time and off_line < self.cfg.nose + self.scene.cfg.ball_radius:
             self.phase = "brace"
             return 0.0, 0.0, 0.0
+        if self.cfg.stop_pursue:
+            self.phase = "pursue"
+            return (*self._toward(pos, b, cap=self.v_max), wz)
         self.phase = "intercept"
         goal = b + v * self.cfg.intercept_horizon
         for tau in np.arange(tau_close, tau_close + self.cfg.intercept_horizon, 0.1):
