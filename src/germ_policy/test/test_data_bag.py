@@ -92,6 +92,23 @@ def test_sigkilled_writer_leaves_only_a_partial(tmp_path):
     assert eb.clean_partials(tmp_path) == []
 
 
+def test_a_folder_of_symlinked_bags_is_a_dataset_and_a_symlink_loop_ends(tmp_path):
+    """A subset of a dataset made of symlinks (half its episodes, say) lists those bags; a link
+    back to the folder is entered once, and a symlinked .partial stays unfinished."""
+    full = tmp_path / "full"
+    for name in ("ep_a", "ep_b", "ep_c"):
+        write_episode(full, name)
+    subset = tmp_path / "subset"
+    subset.mkdir()
+    for name in ("ep_a", "ep_c"):
+        (subset / name).symlink_to(full / name, target_is_directory=True)
+    (subset / "loop").symlink_to(subset, target_is_directory=True)
+    write_episode(full / eb.PARTIAL_DIR, "ep_p")
+    (subset / eb.PARTIAL_DIR).symlink_to(full / eb.PARTIAL_DIR, target_is_directory=True)
+    assert eb.list_episode_bags(subset) == [subset / "ep_a", subset / "ep_c"]   # no loop, no .partial
+    assert eb.list_episode_bags(full) == [full / "ep_a", full / "ep_b", full / "ep_c"]
+
+
 @pytest.mark.parametrize("cut", [0.5, 0.99])
 def test_truncated_bag_is_refused_by_name(tmp_path, cut):
     path = write_episode(tmp_path, "ep_t")

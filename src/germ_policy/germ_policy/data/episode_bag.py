@@ -348,7 +348,8 @@ def list_episode_bags(roots: str | Path | Iterable[str | Path]) -> list[Path]:
     """Finished-looking episode bag directories under ``roots`` (a bag or a dataset folder each).
 
     A finished bag is a directory with metadata.yaml outside ``.partial``;
-    whether its content is sound is for ``EpisodeBagReader`` to say.
+    whether its content is sound is for ``EpisodeBagReader`` to say.  Symlinked
+    directories are followed.
     """
     if isinstance(roots, (str, Path)):
         roots = [roots]
@@ -359,9 +360,19 @@ def list_episode_bags(roots: str | Path | Iterable[str | Path]) -> list[Path]:
         if (root / "metadata.yaml").is_file():
             found.append(root)
             continue
-        for meta in sorted(root.rglob("metadata.yaml")):
-            if PARTIAL_DIR not in meta.relative_to(root).parts:
-                found.append(meta.parent)
+        # os.walk, not rglob: a dataset folder of symlinked bags (a subset of another one) is
+        # followed; each real directory is entered once, so a symlink loop cannot hang it.
+        seen: set[str] = set()
+        bags = []
+        for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+            real = os.path.realpath(dirpath)
+            if real in seen or PARTIAL_DIR in Path(dirpath).relative_to(root).parts:
+                dirnames[:] = []
+                continue
+            seen.add(real)
+            if "metadata.yaml" in filenames:
+                bags.append(Path(dirpath) / "metadata.yaml")
+        found.extend(meta.parent for meta in sorted(bags))
     return found
 
 
