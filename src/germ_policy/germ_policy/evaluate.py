@@ -82,6 +82,8 @@ class EvalConfig:
     ros_rtf: float = 1.0                   # --ros: the simulator's real-time factor (0 = as fast as it can)
     smooth_bins: int = 0                   # in-process: decode the best window of 2s+1 bins (GermModel._argmax)
     beam_width: int = 1                    # in-process: beam search over the 12 dims (GermModel.beam_decode)
+    sample_temperature: float = 0.0        # in-process, > 0: draw sample_fields' bins (numpy_decode.sample_bin),
+    sample_fields: tuple[str, ...] = ("vx", "vy", "wz")  # each episode's draws seeded by its seed
     ensemble: tuple[str, ...] = ()         # in-process: more checkpoints deciding with `checkpoint`
                                            # (their values averaged per dim, policies/germ/ensemble.py)
     decide_hz: float = 5.0                 # in-process: decisions per second (a multiple of the bags' 5 Hz;
@@ -188,7 +190,8 @@ def plan(cfg: EvalConfig) -> list[EvalEpisode]:
 _DRIVER = {}
 
 
-def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble: tuple[str, ...] = ()):
+def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble: tuple[str, ...] = (),
+            sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = ()):
     if "policy" not in _DRIVER:          # loaded once per worker process
         import torch
         from germ_policy.policies.germ.modeling_germ import GermPolicy
@@ -197,7 +200,8 @@ def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble
             from germ_policy.policies.germ.ensemble import EnsemblePolicy
             _DRIVER["policy"] = EnsemblePolicy.load([checkpoint, *ensemble])
         else:
-            _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins, beam_width=beam_width)
+            _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins, beam_width=beam_width,
+                                                sample_temperature=sample_temperature, sample_fields=sample_fields)
     return _DRIVER["policy"]
 
 
@@ -237,7 +241,10 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
         def act(state):
             return expert.act(state)
     else:
-        policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width, cfg.ensemble)
+        policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width, cfg.ensemble,
+                         cfg.sample_temperature, cfg.sample_fields)
+        if cfg.sample_temperature:
+            policy.reseed(job.seed)   # the same episode draws the same bins, whichever worker runs it
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
                                                       period=1.0 / cfg.decide_hz))
         runtime.set_instruction(scene.instruction)
@@ -400,7 +407,9 @@ def report_meta(cfg: EvalConfig) -> dict:
             # only when set, so that results written before these options still compare equal
             **({"expert_phases": list(cfg.expert_phases)} if cfg.expert_phases else {}),
             **({"expert_onset": cfg.expert_onset} if cfg.expert_onset else {}),
-            **({"lend_stand": True} if cfg.lend_stand else {})}
+            **({"lend_stand": True} if cfg.lend_stand else {}),
+            **({"sample_temperature": cfg.sample_temperature, "sample_fields": list(cfg.sample_fields)}
+               if cfg.sample_temperature else {})}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -419,11 +428,14 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
         shadowed = shadow.by_family(results, family_order(r["family"] for r in results))
         summary["shadow_agreement"] = {f: shadow.agreement(st) for f, st in shadowed[0].items()}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
+    sampled = (", " + " ".join(cfg.sample_fields) + f" sampled at T = {cfg.sample_temperature:g}"
+               if cfg.sample_temperature else "")
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
              f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}"
              f"{f', bins smoothed over {2 * cfg.smooth_bins + 1}' if cfg.smooth_bins else ''}"
              f"{f', beam search of {cfg.beam_width}' if cfg.beam_width > 1 else ''}"
+             f"{sampled}"
              f"{f', deciding at {cfg.decide_hz:g} Hz' if cfg.decide_hz != 5.0 else ''}"
              f"{f', an ensemble with {len(cfg.ensemble)} more' if cfg.ensemble else ''}"
              f"{', the expert deciding ' + ' '.join(cfg.expert_dims) if cfg.expert_dims else ''}"
@@ -524,6 +536,12 @@ def parse_args(argv) -> EvalConfig:
     ap.add_argument("--beam-width", type=int, default=1,
                     help="in-process: keep the N best partial actions over the 12 dims and take the best "
                          "whole one (Q of the last dim, or summed log-probability) instead of greedy decoding")
+    ap.add_argument("--sample-temperature", type=float, default=0.0, metavar="T",
+                    help="in-process, > 0: draw the --sample-fields' bins instead of taking the best one, "
+                         "P proportional to Q^(1/T) (imitation: softmax(logit / T)), each episode's draws "
+                         "seeded by its seed; 0 = greedy")
+    ap.add_argument("--sample-fields", nargs="+", default=["vx", "vy", "wz"], metavar="FIELD",
+                    choices=COMMAND_FIELDS, help="with --sample-temperature: the command fields drawn")
     ap.add_argument("--decide-hz", type=float, default=5.0,
                     help="in-process: decide this many times a second, a whole multiple of the bags' 5 Hz "
                          "(the image history stays one frame per 0.2 s, as trained; 10 reacts twice as soon)")
@@ -590,12 +608,18 @@ def parse_args(argv) -> EvalConfig:
         ap.error("--smooth-bins must be >= 0, and is for in-process runs")
     if a.beam_width < 1 or (a.beam_width > 1 and (a.ros or a.smooth_bins)):
         ap.error("--beam-width must be >= 1, is for in-process runs and not beside --smooth-bins")
+    if not (a.sample_temperature >= 0 and math.isfinite(a.sample_temperature)) or (
+            a.sample_temperature and (a.ros or a.driver != "policy" or a.smooth_bins or a.beam_width > 1
+                                      or a.ensemble)):
+        ap.error("--sample-temperature must be >= 0, and is for in-process runs of one policy "
+                 "(not beside --smooth-bins, --beam-width or --ensemble)")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
                       scenes_from=tuple(a.scenes_from),
                       workers=a.workers,
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
+                      sample_temperature=a.sample_temperature, sample_fields=tuple(dict.fromkeys(a.sample_fields)),
                       ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
                       expert_replace=a.expert_replace, expert_phases=tuple(dict.fromkeys(a.expert_phases)),
                       expert_onset=a.expert_onset, lend_stand=a.lend_stand, shadow=a.shadow)

@@ -173,6 +173,35 @@ def test_policy_driver_sees_one_frame_per_tick_and_runs_to_the_end(tmp_path, mon
     assert renders.count("head") == len(seen)
 
 
+def test_sampled_decoding_is_seeded_by_the_episode_and_recorded(tmp_path, monkeypatch):
+    from germ_policy.policies.germ.modeling_germ import GermPolicy
+
+    ckpt = _random_checkpoint(tmp_path)
+    decided, original = [], GermPolicy.act
+
+    def spy(self, *a, **k):
+        bins, vec = original(self, *a, **k)
+        decided.append(bins.copy())
+        return bins, vec
+
+    monkeypatch.setattr(GermPolicy, "act", spy)
+    f = tmp_path / "one.jsonl"
+    f.write_text(json.dumps({"family": "go_to", "seed": 3, "timeout": 1.0}) + "\n")
+    runs = []
+    for name, temperature in (("a", 1.0), ("b", 1.0), ("greedy", 0.0)):
+        ev._DRIVER.clear()
+        decided.clear()
+        ev.evaluate(ev.EvalConfig(driver="policy", checkpoint=str(ckpt), episodes_file=str(f), workers=1, videos=0,
+                                  out=tmp_path / name, sample_temperature=temperature), progress=False)
+        runs.append(np.array(decided))
+    np.testing.assert_array_equal(runs[0], runs[1])        # the same episode, the same draws
+    assert runs[0].shape == runs[2].shape and (runs[0] != runs[2]).any()
+    meta = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert meta["sample_temperature"] == 1.0 and meta["sample_fields"] == ["vx", "vy", "wz"]
+    assert "sample_temperature" not in json.loads((tmp_path / "greedy" / "results.json").read_text())
+    assert "sampled at T = 1" in (tmp_path / "a" / "results.md").read_text()
+
+
 def test_plan_cycles_the_given_gait_words():
     jobs = ev.plan(ev.EvalConfig(families=("stop",), episodes=4, gaits=("trotting", "bounding")))
     assert [j.gait for j in jobs] == ["trotting", "bounding", "trotting", "bounding"]
@@ -184,6 +213,13 @@ def test_latency_option_is_bounded_and_in_process_only():
     assert parse_args(["--driver", "expert", "--smooth-bins", "3"]).smooth_bins == 3
     assert parse_args(["--driver", "expert", "--beam-width", "4"]).beam_width == 4
     assert parse_args(["--checkpoint", "c", "--decide-hz", "10"]).decide_hz == 10.0
+    sampled = parse_args(["--checkpoint", "c", "--sample-temperature", "0.5", "--sample-fields", "wz", "wz"])
+    assert (sampled.sample_temperature, sampled.sample_fields) == (0.5, ("wz",))
+    for bad in (["--sample-temperature", "-1"], ["--sample-temperature", "nan"], ["--sample-temperature", "1", "--ros"],
+                ["--sample-temperature", "1", "--beam-width", "2"], ["--sample-temperature", "1", "--ensemble", "d"],
+                ["--sample-fields", "speed"]):
+        with pytest.raises(SystemExit):
+            parse_args(["--checkpoint", "c", *bad])
     for bad in (["--decide-hz", "7"], ["--decide-hz", "0"], ["--decide-hz", "10", "--ros"],
                 ["--decide-hz", "10", "--latency-ms", "20"]):
         with pytest.raises(SystemExit):

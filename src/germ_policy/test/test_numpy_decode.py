@@ -159,3 +159,56 @@ def test_the_policy_forces_command_dims_and_refuses_bad_ones():
             policy.act(frames, text, forced={12: 0})
     with pytest.raises(ValueError, match="greedy decoding"):
         GermPolicy(model, beam_width=2).act(frames, text, forced={vy: 0})
+
+
+def test_sample_bin_weighs_a_spread_of_bins_against_one_dense_bin():
+    from germ_policy.policies.germ.numpy_decode import sample_bin
+    K = 16
+    q = np.full(K, 1e-3)
+    q[2] = 0.6                # one bin the data always takes (the argmax)
+    q[8:14] = 0.4             # a decision the data spreads over six bins
+    logits = np.log(q / (1 - q))
+    valid = np.ones(K, bool)
+    valid[15] = False
+    logits[15] = 50.0         # an invalid bin is never drawn, however high its logit
+    rng = np.random.default_rng(0)
+    draws = np.array([sample_bin(logits, valid, 1.0, True, rng) for _ in range(4000)])
+    assert int(np.argmax(np.where(valid, logits, -np.inf))) == 2
+    assert not (draws == 15).any()
+    spread = np.isin(draws, range(8, 14)).mean()
+    assert abs(spread - 2.4 / (0.6 + 2.4 + 9e-3)) < 0.03          # P proportional to Q at T = 1
+    cold = np.array([sample_bin(logits, valid, 0.05, True, rng) for _ in range(500)])
+    assert (cold == 2).mean() > 0.95                               # T -> 0 is the argmax
+    # imitation logits are log-probabilities: softmax(logit / T)
+    p = np.array([sample_bin(np.log([0.2, 0.8]), np.ones(2, bool), 1.0, False, rng) for _ in range(4000)])
+    assert abs(p.mean() - 0.8) < 0.03
+    with pytest.raises(ValueError, match="temperature"):
+        sample_bin(logits, valid, 0.0, True, rng)
+
+
+def test_a_sampling_policy_draws_only_its_fields_reproducibly_in_both_paths():
+    torch.manual_seed(0)
+    model = trained_looking(GermModel(small_config("germ")).eval())
+    greedy = GermPolicy(model)
+    images, _, _ = random_batch(model.config, batch=4, frames=6)
+    fields = ("vx", "wz")
+    from low_level_ctrl.command_space import INDEX
+    drawn = [INDEX[f] for f in fields]
+    runs = []
+    for numpy_decode in (True, False):
+        policy = GermPolicy(model, numpy_decode=numpy_decode, sample_temperature=1.0, sample_fields=fields)
+        assert (policy.numpy_decoder is not None) == numpy_decode
+        policy.reseed(7)
+        runs.append([policy.act(frames, "Go to the red cube.")[0] for frames in images.numpy()])
+    differ = 0
+    for frames, fast, ref in zip(images.numpy(), *runs):
+        np.testing.assert_array_equal(fast, ref)           # the same draws from the same seed either way
+        g = greedy.act(frames, "Go to the red cube.")[0]
+        differ += int((fast[drawn] != g[drawn]).any())
+        # the dims before the first drawn one in decode order are the greedy ones
+        assert fast[INDEX["terminate"]] == g[INDEX["terminate"]]
+    assert differ > 0                                       # a random-looking head's draws leave the argmax
+    with pytest.raises(ValueError, match="unknown command fields"):
+        GermPolicy(model, sample_temperature=1.0, sample_fields=("speed",))
+    with pytest.raises(ValueError, match="sample_temperature"):
+        GermPolicy(model, sample_temperature=1.0, beam_width=2)

@@ -36,11 +36,14 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from low_level_ctrl import command_space
+
 from ... import action_tokenizer
 from ...modules.film_efficientnet import FiLMEfficientNet
 from ...modules.token_learner import TokenLearner
 from ...modules.transformer import Decoder
 from .configuration_germ import NUM_PLACES, GermConfig
+from .numpy_decode import sample_bin
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -321,18 +324,27 @@ class GermModel(nn.Module):
         return self.head(h[:, -1])
 
     @_decoding
-    def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0,
-                      forced: dict[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0, forced: dict[int, int] | None = None,
+                      sample: dict[int, float] | None = None, rng: np.random.Generator | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
         """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K]).
         ``smooth_bins`` > 0: each dim takes the best window of 2 * smooth_bins + 1 neighbouring bins
         (its centre), see ``_argmax``.  ``forced`` {decode dim: bin} takes those bins instead of
-        the argmax, for every row (the later dims are conditioned on them)."""
+        the argmax, for every row (the later dims are conditioned on them).  ``sample`` {decode
+        dim: temperature} draws those dims' bins with ``rng`` instead (``numpy_decode.sample_bin``)."""
         D = self.config.action_dims
-        forced = forced or {}
+        forced, sample = forced or {}, sample or {}
+        if sample and rng is None:
+            raise ValueError("sampled dims need a random generator")
 
         def pick(logits_i, i):
             if i in forced:
                 return torch.full(logits_i.shape[:1], int(forced[i]), dtype=torch.long, device=logits_i.device)
+            if i in sample:
+                valid = self.valid_bins[i].cpu().numpy()
+                drawn = [sample_bin(row, valid, sample[i], self.config.use_q_learning, rng)
+                         for row in logits_i.float().cpu().numpy()]
+                return torch.tensor(drawn, dtype=torch.long, device=logits_i.device)
             return self._argmax(logits_i, i, smooth_bins)
 
         h, _, cache = self.decoder(self._prefix(tokens))
@@ -483,6 +495,11 @@ def resolve_checkpoint(path: str | Path) -> Path:
 
 
 # ---------------------------------------------------------------- policy API
+# The command fields a sampling policy draws by default: the velocities, where the data spreads one
+# decision (turn towards it, step aside) over many bins.  Gait, posture and terminate stay greedy.
+SAMPLE_FIELDS = ("vx", "vy", "wz")
+
+
 class GermPolicy:
     """What the policy node and the evaluator call.
 
@@ -494,15 +511,27 @@ class GermPolicy:
     """
 
     def __init__(self, model: GermModel, text_encoder=None, device: str = "cpu", token_cache_size: int = 64,
-                 smooth_bins: int = 0, beam_width: int = 1, numpy_decode: bool = True):
+                 smooth_bins: int = 0, beam_width: int = 1, numpy_decode: bool = True,
+                 sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = SAMPLE_FIELDS, seed: int = 0):
         from ...modules.text_encoder import TextEncoder
         from .numpy_decode import NumpyGreedyDecoder
         if smooth_bins < 0:
             raise ValueError(f"smooth_bins must be >= 0, got {smooth_bins}")
         if beam_width < 1 or (beam_width > 1 and smooth_bins):
             raise ValueError(f"beam_width must be >= 1 and is not combined with smooth_bins, got {beam_width}")
+        if sample_temperature < 0 or (sample_temperature and (smooth_bins or beam_width > 1)):
+            raise ValueError(f"sample_temperature must be >= 0 and is not combined with smoothing or beams, "
+                             f"got {sample_temperature}")
         self.smooth_bins = smooth_bins  # GermModel._argmax
         self.beam_width = beam_width    # GermModel.beam_decode (1: greedy)
+        # > 0: these command fields are drawn (numpy_decode.sample_bin), the others greedy.
+        order = list(model.config.action_order)
+        unknown = [f for f in sample_fields if f not in command_space.INDEX]
+        if unknown:
+            raise ValueError(f"unknown command fields to sample: {unknown} (known: {list(command_space.FIELDS)})")
+        self.sample = {order.index(command_space.INDEX[f]): sample_temperature
+                       for f in sample_fields} if sample_temperature else {}
+        self.rng = np.random.default_rng(seed)
         self.model = model.to(device).eval()
         # The policy only decides: BatchNorm folded into the convolutions (5-6 % less decision
         # time on CPU).  The model is the policy's from here on; it refuses train().
@@ -523,9 +552,15 @@ class GermPolicy:
 
     @classmethod
     def load(cls, checkpoint: str | Path, device: str = "cpu", text_encoder=None, smooth_bins: int = 0,
-             beam_width: int = 1, numpy_decode: bool = True) -> "GermPolicy":
+             beam_width: int = 1, numpy_decode: bool = True, sample_temperature: float = 0.0,
+             sample_fields: tuple[str, ...] = SAMPLE_FIELDS) -> "GermPolicy":
         return cls(load_pretrained(resolve_checkpoint(checkpoint)), text_encoder, device, smooth_bins=smooth_bins,
-                   beam_width=beam_width, numpy_decode=numpy_decode)
+                   beam_width=beam_width, numpy_decode=numpy_decode, sample_temperature=sample_temperature,
+                   sample_fields=sample_fields)
+
+    def reseed(self, seed: int) -> None:
+        """Restart the draws of the sampled dims (an evaluation seeds each episode's)."""
+        self.rng = np.random.default_rng(seed)
 
     @property
     def history(self) -> int:
@@ -576,12 +611,14 @@ class GermPolicy:
                 raise ValueError(f"this policy needs the robot's finite poses [{self.history}, 3] (x, y, yaw) "
                                  f"at its images, got {None if p is None else tuple(p.shape)}")
             tokens = self.model.add_ego_motion(tokens, p[None].to(self.device))
+        sample = {i: t for i, t in self.sample.items() if i not in forced_decode}
         if self.numpy_decoder is not None:
-            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens), forced_decode)[0])[None]
+            bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens), forced_decode,
+                                                              sample, self.rng)[0])[None]
         elif self.beam_width > 1:
             bins, _ = self.model.beam_decode(tokens, self.beam_width)
         else:
-            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins, forced_decode)
+            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins, forced_decode, sample, self.rng)
         bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
         return bins, action_tokenizer.decode(bins)
 

@@ -10,7 +10,7 @@ decode 36.7 -> 14.0 ms, a whole decision (with the new frame's encoding) ~1.5x f
 arithmetic in the same model (``GermModel.greedy_decode`` stays the reference; tests check
 that both pick the same bins and that the logits agree to 1e-4).
 
-Scope: batch 1, greedy, the model's weights as they are when the decoder is built (the
+Scope: batch 1, greedy (or some dims sampled, ``sample_bin``), the model's weights as they are when the decoder is built (the
 policy's model is frozen for inference).  Models with the place token or the ordinal action
 code use the torch path (``NumpyGreedyDecoder.unsupported``).
 """
@@ -24,6 +24,28 @@ from scipy.special import erf  # exact GELU, as torch's F.gelu (not the tanh app
 from threadpoolctl import ThreadpoolController
 
 _INV_SQRT2 = np.float32(1.0 / math.sqrt(2.0))
+
+
+def sample_bin(logits: np.ndarray, valid: np.ndarray, temperature: float, q_head: bool,
+               rng: np.random.Generator) -> int:
+    """One bin drawn from a dim's logits [K] instead of their argmax.
+
+    Q-head: P(bin) proportional to Q^(1/T), Q = sigmoid(logit).  Why: the conservative term
+    makes a bin's Q grow with how often the data took it there, so the argmax is the densest
+    single bin, and an action the data spreads over many neighbouring bins (a turn towards a
+    target, a sidestep) loses to one it always takes on one bin (the search turn, standing),
+    whatever their summed weight.  A draw weighs the whole spread; T < 1 keeps the bins the
+    data never took (Q near 0) out.  Imitation: softmax(logit / T).  Invalid bins never."""
+    if temperature <= 0:
+        raise ValueError(f"temperature must be > 0, got {temperature}")
+    x = np.asarray(logits, dtype=np.float64)
+    if q_head:
+        score = -np.logaddexp(0.0, -x) / temperature       # log sigmoid(x) / T
+    else:
+        score = x / temperature
+    score = np.where(valid, score, -np.inf)
+    p = np.exp(score - score.max())
+    return int(rng.choice(len(p), p=p / p.sum()))
 
 
 def _f32(t) -> np.ndarray:
@@ -122,7 +144,9 @@ class NumpyGreedyDecoder:
         self.pos = _f32(model.pos_embed)
         self.action_embed = _f32(model.action_embed.weight)
         # Invalid bins can never win the argmax: -inf added to their logits.
-        self.invalid = np.where(model.valid_bins.cpu().numpy(), 0.0, -np.inf).astype(np.float32)
+        self.valid = model.valid_bins.cpu().numpy()
+        self.invalid = np.where(self.valid, 0.0, -np.inf).astype(np.float32)
+        self.q_head = c.use_q_learning
         # NumPy's BLAS would spread the paper preset's matrix-vector products over every core
         # for no gain (90 ms per decision's steps on 2 threads, 88 ms on 1, measured): the steps
         # run on one thread, as the policy's torch ops do.  Entering the limit costs ~40 us.
@@ -130,26 +154,35 @@ class NumpyGreedyDecoder:
         self._lock = threading.Lock()  # the KV buffers are the decoder's: one decode at a time
 
     def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]],
-               forced: dict[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+               forced: dict[int, int] | None = None, sample: dict[int, float] | None = None,
+               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
         and the prefix's per-layer keys / values [heads, L, head_dim] (``GermModel.decode_prefix``)
         -> (bins [D] int64 in decode order, logits [D, K]).  ``forced`` {decode dim: bin} takes
-        those bins instead of the argmax (the later dims are conditioned on them)."""
+        those bins instead of the argmax (the later dims are conditioned on them); ``sample``
+        {decode dim: temperature} draws those dims' bins with ``rng`` (``sample_bin``)."""
+        if sample and rng is None:
+            raise ValueError("sampled dims need a random generator")
         if len(cache) != len(self.layers):
             raise ValueError(f"expected keys / values of {len(self.layers)} layers, got {len(cache)}")
         n = cache[0][0].shape[1]  # the prefix length: images' tokens + the start token
         if n != self.num_prefix + 1:
             raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
         with self._lock, self._blas.limit(limits=1, user_api="blas"):
-            return self._decode(out, cache, n, forced or {})
+            return self._decode(out, cache, n, forced or {}, sample or {}, rng)
 
-    def _decode(self, out, cache, n, forced):
+    def _decode(self, out, cache, n, forced, sample, rng):
         self.load_prefix(cache)
         bins = np.zeros(self.dims, np.int64)
         logits = np.zeros((self.dims, self.num_bins), np.float32)
         for i in range(self.dims):
             logits[i] = self.logits(out)
-            bins[i] = forced[i] if i in forced else int(np.argmax(logits[i] + self.invalid[i]))
+            if i in forced:
+                bins[i] = forced[i]
+            elif i in sample:
+                bins[i] = sample_bin(logits[i], self.valid[i], sample[i], self.q_head, rng)
+            else:
+                bins[i] = int(np.argmax(logits[i] + self.invalid[i]))
             if i == self.dims - 1:
                 break
             out = self.feed(i, bins[i], n)
