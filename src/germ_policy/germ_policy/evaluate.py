@@ -84,6 +84,7 @@ class EvalConfig:
     beam_width: int = 1                    # in-process: beam search over the 12 dims (GermModel.beam_decode)
     sample_temperature: float = 0.0        # in-process, > 0: draw sample_fields' bins (numpy_decode.sample_bin),
     sample_fields: tuple[str, ...] = ("vx", "vy", "wz")  # each episode's draws seeded by its seed
+    sample_feed_argmax: bool = False       # ... the later dims conditioned on the argmax, not the draw
     ensemble: tuple[str, ...] = ()         # in-process: more checkpoints deciding with `checkpoint`
                                            # (their values averaged per dim, policies/germ/ensemble.py)
     decide_hz: float = 5.0                 # in-process: decisions per second (a multiple of the bags' 5 Hz;
@@ -191,7 +192,7 @@ _DRIVER = {}
 
 
 def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble: tuple[str, ...] = (),
-            sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = ()):
+            sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = (), sample_feed_argmax: bool = False):
     if "policy" not in _DRIVER:          # loaded once per worker process
         import torch
         from germ_policy.policies.germ.modeling_germ import GermPolicy
@@ -201,7 +202,8 @@ def _policy(checkpoint: str, smooth_bins: int = 0, beam_width: int = 1, ensemble
             _DRIVER["policy"] = EnsemblePolicy.load([checkpoint, *ensemble])
         else:
             _DRIVER["policy"] = GermPolicy.load(checkpoint, smooth_bins=smooth_bins, beam_width=beam_width,
-                                                sample_temperature=sample_temperature, sample_fields=sample_fields)
+                                                sample_temperature=sample_temperature, sample_fields=sample_fields,
+                                                sample_feed_argmax=sample_feed_argmax)
     return _DRIVER["policy"]
 
 
@@ -242,7 +244,7 @@ def run_episode(job: EvalEpisode, cfg: EvalConfig, video: Path | None = None,
             return expert.act(state)
     else:
         policy = _policy(cfg.checkpoint, cfg.smooth_bins, cfg.beam_width, cfg.ensemble,
-                         cfg.sample_temperature, cfg.sample_fields)
+                         cfg.sample_temperature, cfg.sample_fields, cfg.sample_feed_argmax)
         if cfg.sample_temperature:
             policy.reseed(job.seed)   # the same episode draws the same bins, whichever worker runs it
         runtime = PolicyRuntime(policy, RuntimeConfig(image_size=tuple(policy.model.config.image_size),
@@ -408,8 +410,8 @@ def report_meta(cfg: EvalConfig) -> dict:
             **({"expert_phases": list(cfg.expert_phases)} if cfg.expert_phases else {}),
             **({"expert_onset": cfg.expert_onset} if cfg.expert_onset else {}),
             **({"lend_stand": True} if cfg.lend_stand else {}),
-            **({"sample_temperature": cfg.sample_temperature, "sample_fields": list(cfg.sample_fields)}
-               if cfg.sample_temperature else {})}
+            **({"sample_temperature": cfg.sample_temperature, "sample_fields": list(cfg.sample_fields),
+                "sample_feed_argmax": cfg.sample_feed_argmax} if cfg.sample_temperature else {})}
 
 
 def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float) -> dict:
@@ -429,7 +431,7 @@ def write_reports(out: Path, cfg: EvalConfig, results: list[dict], wall_s: float
         summary["shadow_agreement"] = {f: shadow.agreement(st) for f, st in shadowed[0].items()}
     (out / "results.json").write_text(json.dumps({**meta, **summary, "results": results}, indent=2))
     sampled = (", " + " ".join(cfg.sample_fields) + f" sampled at T = {cfg.sample_temperature:g}"
-               if cfg.sample_temperature else "")
+               + (" (the later dims fed the argmax)" if cfg.sample_feed_argmax else "") if cfg.sample_temperature else "")
     lines = [f"# Evaluation: {label}", "", f"split `{cfg.split}`, {summary['episodes']} episodes, "
              f"{'ROS graph' if cfg.ros else 'in-process'}"
              f"{f', commands {cfg.latency_ms:g} ms late' if cfg.latency_ms else ''}"
@@ -542,6 +544,9 @@ def parse_args(argv) -> EvalConfig:
                          "seeded by its seed; 0 = greedy")
     ap.add_argument("--sample-fields", nargs="+", default=["vx", "vy", "wz"], metavar="FIELD",
                     choices=COMMAND_FIELDS, help="with --sample-temperature: the command fields drawn")
+    ap.add_argument("--sample-feed-argmax", action="store_true",
+                    help="with --sample-temperature: the dims decoded after a drawn one are conditioned on "
+                         "that dim's argmax bin, not on the draw (the command still takes the draw)")
     ap.add_argument("--decide-hz", type=float, default=5.0,
                     help="in-process: decide this many times a second, a whole multiple of the bags' 5 Hz "
                          "(the image history stays one frame per 0.2 s, as trained; 10 reacts twice as soon)")
@@ -613,6 +618,8 @@ def parse_args(argv) -> EvalConfig:
                                       or a.ensemble)):
         ap.error("--sample-temperature must be >= 0, and is for in-process runs of one policy "
                  "(not beside --smooth-bins, --beam-width or --ensemble)")
+    if a.sample_feed_argmax and not a.sample_temperature:
+        ap.error("--sample-feed-argmax needs --sample-temperature")
     return EvalConfig(driver=a.driver, checkpoint=a.checkpoint, families=tuple(a.families), episodes=a.episodes,
                       seed=a.seed, split=a.split, episodes_file=a.episodes_file, gaits=tuple(a.gaits),
                       scenes_from=tuple(a.scenes_from),
@@ -620,6 +627,7 @@ def parse_args(argv) -> EvalConfig:
                       videos=a.videos, out=Path(a.out), ros=a.ros, latency_ms=a.latency_ms, ros_rtf=a.ros_rtf,
                       smooth_bins=a.smooth_bins, beam_width=a.beam_width, decide_hz=a.decide_hz,
                       sample_temperature=a.sample_temperature, sample_fields=tuple(dict.fromkeys(a.sample_fields)),
+                      sample_feed_argmax=a.sample_feed_argmax,
                       ensemble=tuple(a.ensemble), expert_dims=tuple(dict.fromkeys(a.expert_dims)),
                       expert_replace=a.expert_replace, expert_phases=tuple(dict.fromkeys(a.expert_phases)),
                       expert_onset=a.expert_onset, lend_stand=a.lend_stand, shadow=a.shadow)

@@ -208,6 +208,17 @@ def test_a_sampling_policy_draws_only_its_fields_reproducibly_in_both_paths():
         # the dims before the first drawn one in decode order are the greedy ones
         assert fast[INDEX["terminate"]] == g[INDEX["terminate"]]
     assert differ > 0                                       # a random-looking head's draws leave the argmax
+    # fed the argmax, every dim but the drawn ones decodes as greedy does
+    for numpy_decode in (True, False):
+        policy = GermPolicy(model, numpy_decode=numpy_decode, sample_temperature=1.0, sample_fields=fields,
+                            sample_feed_argmax=True)
+        moved = 0
+        for frames in images.numpy():
+            got, g = policy.act(frames, "Go to the red cube.")[0], greedy.act(frames, "Go to the red cube.")[0]
+            keep = [d for d in range(len(g)) if d not in drawn]
+            np.testing.assert_array_equal(got[keep], g[keep])
+            moved += int((got[drawn] != g[drawn]).any())
+        assert moved > 0
     with pytest.raises(ValueError, match="unknown command fields"):
         GermPolicy(model, sample_temperature=1.0, sample_fields=("speed",))
     with pytest.raises(ValueError, match="sample_temperature"):

@@ -325,13 +325,14 @@ class GermModel(nn.Module):
 
     @_decoding
     def greedy_decode(self, tokens: torch.Tensor, smooth_bins: int = 0, forced: dict[int, int] | None = None,
-                      sample: dict[int, float] | None = None, rng: np.random.Generator | None = None
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+                      sample: dict[int, float] | None = None, rng: np.random.Generator | None = None,
+                      feed_argmax: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Argmax bin per dim, autoregressively with a KV cache -> (bins [B, D], logits [B, D, K]).
         ``smooth_bins`` > 0: each dim takes the best window of 2 * smooth_bins + 1 neighbouring bins
         (its centre), see ``_argmax``.  ``forced`` {decode dim: bin} takes those bins instead of
         the argmax, for every row (the later dims are conditioned on them).  ``sample`` {decode
-        dim: temperature} draws those dims' bins with ``rng`` instead (``numpy_decode.sample_bin``)."""
+        dim: temperature} draws those dims' bins with ``rng`` instead (``numpy_decode.sample_bin``);
+        with ``feed_argmax`` the later dims are conditioned on the argmax there, not on the draw."""
         D = self.config.action_dims
         forced, sample = forced or {}, sample or {}
         if sample and rng is None:
@@ -351,7 +352,8 @@ class GermModel(nn.Module):
         logits = [self.head(h[:, -1])]
         bins = [pick(logits[-1], 0)]
         for i in range(1, D):
-            x = self._action_inputs(bins[-1][:, None], range(i - 1, i))
+            fed = self._argmax(logits[-1], i - 1) if feed_argmax and i - 1 in sample else bins[-1]
+            x = self._action_inputs(fed[:, None], range(i - 1, i))
             h, _, cache = self.decoder(x, cache)
             logits.append(self.head(h[:, -1]))
             bins.append(pick(logits[-1], i))
@@ -512,7 +514,8 @@ class GermPolicy:
 
     def __init__(self, model: GermModel, text_encoder=None, device: str = "cpu", token_cache_size: int = 64,
                  smooth_bins: int = 0, beam_width: int = 1, numpy_decode: bool = True,
-                 sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = SAMPLE_FIELDS, seed: int = 0):
+                 sample_temperature: float = 0.0, sample_fields: tuple[str, ...] = SAMPLE_FIELDS,
+                 sample_feed_argmax: bool = False, seed: int = 0):
         from ...modules.text_encoder import TextEncoder
         from .numpy_decode import NumpyGreedyDecoder
         if smooth_bins < 0:
@@ -531,6 +534,7 @@ class GermPolicy:
             raise ValueError(f"unknown command fields to sample: {unknown} (known: {list(command_space.FIELDS)})")
         self.sample = {order.index(command_space.INDEX[f]): sample_temperature
                        for f in sample_fields} if sample_temperature else {}
+        self.sample_feed_argmax = sample_feed_argmax   # the later dims see the argmax, not the draw
         self.rng = np.random.default_rng(seed)
         self.model = model.to(device).eval()
         # The policy only decides: BatchNorm folded into the convolutions (5-6 % less decision
@@ -553,10 +557,10 @@ class GermPolicy:
     @classmethod
     def load(cls, checkpoint: str | Path, device: str = "cpu", text_encoder=None, smooth_bins: int = 0,
              beam_width: int = 1, numpy_decode: bool = True, sample_temperature: float = 0.0,
-             sample_fields: tuple[str, ...] = SAMPLE_FIELDS) -> "GermPolicy":
+             sample_fields: tuple[str, ...] = SAMPLE_FIELDS, sample_feed_argmax: bool = False) -> "GermPolicy":
         return cls(load_pretrained(resolve_checkpoint(checkpoint)), text_encoder, device, smooth_bins=smooth_bins,
                    beam_width=beam_width, numpy_decode=numpy_decode, sample_temperature=sample_temperature,
-                   sample_fields=sample_fields)
+                   sample_fields=sample_fields, sample_feed_argmax=sample_feed_argmax)
 
     def reseed(self, seed: int) -> None:
         """Restart the draws of the sampled dims (an evaluation seeds each episode's)."""
@@ -614,11 +618,12 @@ class GermPolicy:
         sample = {i: t for i, t in self.sample.items() if i not in forced_decode}
         if self.numpy_decoder is not None:
             bins = torch.from_numpy(self.numpy_decoder.decode(*self.model.decode_prefix(tokens), forced_decode,
-                                                              sample, self.rng)[0])[None]
+                                                              sample, self.rng, self.sample_feed_argmax)[0])[None]
         elif self.beam_width > 1:
             bins, _ = self.model.beam_decode(tokens, self.beam_width)
         else:
-            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins, forced_decode, sample, self.rng)
+            bins, _ = self.model.greedy_decode(tokens, self.smooth_bins, forced_decode, sample, self.rng,
+                                               self.sample_feed_argmax)
         bins = self.model.to_command_order(bins)[0].cpu().numpy().astype(np.int64)
         return bins, action_tokenizer.decode(bins)
 

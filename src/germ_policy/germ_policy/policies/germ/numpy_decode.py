@@ -155,12 +155,13 @@ class NumpyGreedyDecoder:
 
     def decode(self, out: np.ndarray, cache: list[tuple[np.ndarray, np.ndarray]],
                forced: dict[int, int] | None = None, sample: dict[int, float] | None = None,
-               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+               rng: np.random.Generator | None = None, feed_argmax: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The decoder's output at the prefix's last token, out [d] (after the final LayerNorm),
         and the prefix's per-layer keys / values [heads, L, head_dim] (``GermModel.decode_prefix``)
         -> (bins [D] int64 in decode order, logits [D, K]).  ``forced`` {decode dim: bin} takes
         those bins instead of the argmax (the later dims are conditioned on them); ``sample``
-        {decode dim: temperature} draws those dims' bins with ``rng`` (``sample_bin``)."""
+        {decode dim: temperature} draws those dims' bins with ``rng`` (``sample_bin``); with
+        ``feed_argmax`` the later dims are conditioned on the argmax there, not on the draw."""
         if sample and rng is None:
             raise ValueError("sampled dims need a random generator")
         if len(cache) != len(self.layers):
@@ -169,9 +170,9 @@ class NumpyGreedyDecoder:
         if n != self.num_prefix + 1:
             raise ValueError(f"expected a prefix of {self.num_prefix + 1} tokens, got {n}")
         with self._lock, self._blas.limit(limits=1, user_api="blas"):
-            return self._decode(out, cache, n, forced or {}, sample or {}, rng)
+            return self._decode(out, cache, n, forced or {}, sample or {}, rng, feed_argmax)
 
-    def _decode(self, out, cache, n, forced, sample, rng):
+    def _decode(self, out, cache, n, forced, sample, rng, feed_argmax):
         self.load_prefix(cache)
         bins = np.zeros(self.dims, np.int64)
         logits = np.zeros((self.dims, self.num_bins), np.float32)
@@ -185,7 +186,8 @@ class NumpyGreedyDecoder:
                 bins[i] = int(np.argmax(logits[i] + self.invalid[i]))
             if i == self.dims - 1:
                 break
-            out = self.feed(i, bins[i], n)
+            fed = int(np.argmax(logits[i] + self.invalid[i])) if (i in sample and feed_argmax) else bins[i]
+            out = self.feed(i, fed, n)
         return bins, logits
 
     # -- the steps of a decode, for a caller that picks the bins itself (ensemble.py) --
