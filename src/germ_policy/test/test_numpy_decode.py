@@ -182,8 +182,9 @@ def test_sample_bin_weighs_a_spread_of_bins_against_one_dense_bin():
     # imitation logits are log-probabilities: softmax(logit / T)
     p = np.array([sample_bin(np.log([0.2, 0.8]), np.ones(2, bool), 1.0, False, rng) for _ in range(4000)])
     assert abs(p.mean() - 0.8) < 0.03
-    with pytest.raises(ValueError, match="temperature"):
-        sample_bin(logits, valid, 0.0, True, rng)
+    for bad in (0.0, float("nan")):
+        with pytest.raises(ValueError, match="temperature"):
+            sample_bin(logits, valid, bad, True, rng)
 
 
 def test_a_sampling_policy_draws_only_its_fields_reproducibly_in_both_paths():
@@ -221,5 +222,6 @@ def test_a_sampling_policy_draws_only_its_fields_reproducibly_in_both_paths():
         assert moved > 0
     with pytest.raises(ValueError, match="unknown command fields"):
         GermPolicy(model, sample_temperature=1.0, sample_fields=("speed",))
-    with pytest.raises(ValueError, match="sample_temperature"):
-        GermPolicy(model, sample_temperature=1.0, beam_width=2)
+    for bad in (dict(sample_temperature=1.0, beam_width=2), dict(sample_temperature=float("nan"))):
+        with pytest.raises(ValueError, match="sample_temperature"):
+            GermPolicy(model, **bad)

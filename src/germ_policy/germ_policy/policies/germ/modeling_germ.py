@@ -522,7 +522,7 @@ class GermPolicy:
             raise ValueError(f"smooth_bins must be >= 0, got {smooth_bins}")
         if beam_width < 1 or (beam_width > 1 and smooth_bins):
             raise ValueError(f"beam_width must be >= 1 and is not combined with smooth_bins, got {beam_width}")
-        if sample_temperature < 0 or (sample_temperature and (smooth_bins or beam_width > 1)):
+        if not sample_temperature >= 0 or (sample_temperature and (smooth_bins or beam_width > 1)):
             raise ValueError(f"sample_temperature must be >= 0 and is not combined with smoothing or beams, "
                              f"got {sample_temperature}")
         self.smooth_bins = smooth_bins  # GermModel._argmax

@@ -10,8 +10,8 @@ decode 36.7 -> 14.0 ms, a whole decision (with the new frame's encoding) ~1.5x f
 arithmetic in the same model (``GermModel.greedy_decode`` stays the reference; tests check
 that both pick the same bins and that the logits agree to 1e-4).
 
-Scope: batch 1, greedy (or some dims sampled, ``sample_bin``), the model's weights as they are when the decoder is built (the
-policy's model is frozen for inference).  Models with the place token or the ordinal action
+Scope: batch 1, greedy (or some dims drawn, ``sample_bin``), the model's weights as they are
+when the decoder is built (the policy's model is frozen for inference).  Models with the place token or the ordinal action
 code use the torch path (``NumpyGreedyDecoder.unsupported``).
 """
 from __future__ import annotations
@@ -35,8 +35,10 @@ def sample_bin(logits: np.ndarray, valid: np.ndarray, temperature: float, q_head
     single bin, and an action the data spreads over many neighbouring bins (a turn towards a
     target, a sidestep) loses to one it always takes on one bin (the search turn, standing),
     whatever their summed weight.  A draw weighs the whole spread; T < 1 keeps the bins the
-    data never took (Q near 0) out.  Imitation: softmax(logit / T).  Invalid bins never."""
-    if temperature <= 0:
+    data never took (Q near 0) out.  Imitation: softmax(logit / T).  Invalid bins never.
+    Measured no help on the checkpoint (docs/results.md, fifty-fourth session): level with the
+    later dims fed the argmax, 20 points worse when they are conditioned on the draw."""
+    if not temperature > 0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
     x = np.asarray(logits, dtype=np.float64)
     if q_head:
