@@ -43,7 +43,6 @@ from ...modules.film_efficientnet import FiLMEfficientNet
 from ...modules.token_learner import TokenLearner
 from ...modules.transformer import Decoder
 from .configuration_germ import NUM_PLACES, GermConfig
-from .numpy_decode import sample_bin
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -337,6 +336,8 @@ class GermModel(nn.Module):
         forced, sample = forced or {}, sample or {}
         if sample and rng is None:
             raise ValueError("sampled dims need a random generator")
+        if sample:   # (numpy_decode loads SciPy: only when asked, as GermPolicy does)
+            from .numpy_decode import sample_bin
 
         def pick(logits_i, i):
             if i in forced:
