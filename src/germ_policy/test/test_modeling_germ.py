@@ -76,6 +76,25 @@ def test_frozen_feature_cache_gives_the_same_tokens():
     torch.testing.assert_close(a, c, rtol=2e-3, atol=2e-3)  # cache stores float16
 
 
+def test_feature_dropout_drops_frozen_channels_in_training_only():
+    torch.manual_seed(0)
+    cfg = small_config("rt1", feature_dropout=0.5)
+    model = GermModel(cfg)
+    images, text, _ = random_batch(cfg, frames=2)
+    model.train()
+    with torch.no_grad():
+        a, b = model.frame_tokens(images, text), model.frame_tokens(images, text)
+    assert not torch.allclose(a, b)                  # a fresh channel mask per call
+    model.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model.frame_tokens(images, text), model.frame_tokens(images, text))
+    plain = GermModel(small_config("rt1")).train()   # default 0: training tokens are deterministic
+    with torch.no_grad():
+        torch.testing.assert_close(plain.frame_tokens(images, text), plain.frame_tokens(images, text))
+    with pytest.raises(ValueError, match="feature_dropout"):
+        small_config("rt1", feature_dropout=1.0)
+
+
 def test_save_load_round_trip(tmp_path, model):
     images, text, actions = random_batch(model.config, frames=6)
     save_pretrained(model, tmp_path / "ckpt", extra={"step": 3})

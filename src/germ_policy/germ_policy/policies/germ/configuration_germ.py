@@ -65,6 +65,9 @@ class GermConfig:
     frozen_cache_size: int = 50_000           # frames kept in that cache (LRU)
     freeze_bn: bool = True                    # keep BatchNorm statistics (small batches, exact DDP)
     drop_connect_rate: float = 0.0            # EfficientNet stochastic depth
+    feature_dropout: float = 0.0              # in training, drop whole channels of the frozen blocks'
+                                              # output: a stand-in for image augmentation, which the
+                                              # per-frame feature cache rules out
     history: int = 6                          # images per state (oldest first)
     history_stride: int = 1                   # policy ticks (5 Hz) between them: 3 spans 3 s, not 1 s
     history_ticks: tuple[int, ...] = ()       # or uneven: ticks back of each image, oldest first,
@@ -118,6 +121,8 @@ class GermConfig:
                              f"got {self.action_order}")
         if self.output_stride not in (16, 32):
             raise ValueError(f"output_stride must be 16 or 32, got {self.output_stride}")
+        if not 0.0 <= self.feature_dropout < 1.0:
+            raise ValueError(f"feature_dropout must be in [0, 1), got {self.feature_dropout}")
         if not (self.place_embed_std >= 0 and math.isfinite(self.place_embed_std)):
             raise ValueError(f"place_embed_std must be a finite number >= 0, got {self.place_embed_std}")
 

@@ -255,6 +255,8 @@ class GermModel(nn.Module):
                 feats = self.frozen_cache.lookup(flat, self.encoder.frozen_features)
         else:
             feats = self.encoder.frozen_features(flat)
+        if self.training and self.config.feature_dropout > 0:
+            feats = nn.functional.dropout2d(feats, self.config.feature_dropout)
         fmap = self.encoder.forward_from_frozen(feats, text.repeat_interleave(F, dim=0))
         return self.token_learner(fmap).view(B, F, self.config.tokens_per_image, self.config.d_model)
 
