@@ -541,7 +541,8 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     (the residual stream passes through) and the grown model decides exactly as the checkpoint.
     And its encoder may end at another output_stride: the same weights on a finer (or coarser) map.
     And germ and germ_no_rl may start from each other: the same network, only the objective that
-    reads its head's outputs (sigmoid Q-values / softmax logits) differs."""
+    reads its head's outputs (sigmoid Q-values / softmax logits) differs.  And the training-only
+    noise (dropout, feature_dropout, drop_connect_rate) may be set anew: the same weights."""
     saved = load_pretrained(resolve_checkpoint(path))
     ours, theirs = objective.model.config.to_dict(), saved.config.to_dict()
     diff = sorted(k for k in ours if ours.get(k) != theirs.get(k))
@@ -549,14 +550,15 @@ def init_weights(path: str, objective: TrainingObjective) -> None:
     growable = ("num_layers",)
     spacing = ("history_stride", "history_ticks")
     resolution = ("output_stride",)   # the same weights on a finer or coarser map
+    noise = ("dropout", "feature_dropout", "drop_connect_rate")   # training only, no weights
     objectives = ("model",) if {ours["model"], theirs.get("model")} <= {"germ", "germ_no_rl"} else ()
     added = ("spatial_position", "ordinal_action_code", "place_token", "place_embed_std", "ego_motion")   # off there, on here
-    if any(k not in spacing + resolution + objectives and not (k in added and ours[k] and not theirs.get(k))
+    if any(k not in spacing + resolution + noise + objectives and not (k in added and ours[k] and not theirs.get(k))
            and not (k in shrinkable and ours[k] < theirs[k]) and not (k in growable and ours[k] > theirs[k])
            for k in diff):
         raise SystemExit(f"train: --init {path}: its model config differs from the requested one in {diff}"
                          " (only history_stride / history_ticks / output_stride, frozen_blocks and history downwards,"
-                         " num_layers upwards, and spatial_position / ordinal_action_code / place_token / ego_motion"
+                         " num_layers upwards, dropout / feature_dropout / drop_connect_rate, and spatial_position / ordinal_action_code / place_token / ego_motion"
                          " switched on may differ; germ and germ_no_rl may start from each other)")
     if "model" in diff:
         print(f"train: a {ours['model']} model from {path}'s {theirs['model']} weights (the same network)")

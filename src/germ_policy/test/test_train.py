@@ -485,6 +485,26 @@ def test_init_may_switch_between_q_learning_and_imitation_on_the_same_network(tm
             GermModel(small_config("rt1", cache_frozen_features=False)), TrainConfig(model="rt1")))
 
 
+def test_init_may_set_training_noise_anew_and_starts_from_the_same_policy(tmp_path):
+    """dropout / feature_dropout carry no weights: a fine-tune may switch them on."""
+    from germ_policy.policies.germ.modeling_germ import save_pretrained
+    from germ_policy.train import init_weights
+    torch.manual_seed(0)
+    src = GermModel(small_config("germ", cache_frozen_features=False)).eval()
+    save_pretrained(src, tmp_path / "ckpt")
+    dst = GermModel(small_config("germ", cache_frozen_features=False, dropout=0.1, feature_dropout=0.2))
+    init_weights(str(tmp_path / "ckpt"), TrainingObjective(dst, TrainConfig()))
+    images, text, actions = random_batch(dst.config, frames=6)
+    dst.eval()
+    with torch.no_grad():
+        tokens = src.frame_tokens(images, text)
+        torch.testing.assert_close(dst.frame_tokens(images, text), tokens)
+        torch.testing.assert_close(dst(tokens, actions)[0], src(tokens, actions)[0])
+    with pytest.raises(SystemExit, match=r"differs from the requested one in \['num_heads'\]"):
+        init_weights(str(tmp_path / "ckpt"), TrainingObjective(
+            GermModel(small_config("germ", cache_frozen_features=False, num_heads=4)), TrainConfig()))
+
+
 def test_init_may_add_the_ordinal_action_code_and_starts_from_the_same_policy(tmp_path):
     """--init CKPT --set ordinal_action_code=true: the checkpoint's weights, the code at zero (the
     same Q-values), and the code then gets gradient; it makes neighbouring bins' inputs alike."""
