@@ -89,6 +89,8 @@ class TrainConfig:
     mirror: list[str] = field(default_factory=list)  # also train on these families' episodes mirrored
                                        # left-right (data/mirror.py: against the one-sided turns)
     mirror_in_view_only: bool = False  # ... only the steps with the target in view (not the search)
+    dagger_in_view_only: bool = False  # learn DAgger bags' expert labels only where the current frame
+                                       # shows the target (the labeller's search turns made it spin)
     model: str = "germ"                # germ | germ_no_moe | germ_no_rl | rt1
     preset: str = "tiny"               # paper | tiny
     model_overrides: dict = field(default_factory=dict)  # GermConfig fields to change
@@ -190,10 +192,12 @@ def build_dataset(cfg: TrainConfig, model_cfg: GermConfig):
                           history_ticks=model_cfg.history_ticks, gamma=cfg.gamma,
                           image_size=h if h == w else None, progress=cfg.progress,
                           cache_episodes=cfg.cache_episodes,
-                          target_places=cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only,
+                          target_places=(cfg.grounding_weight > 0 or cfg.pass_weight > 0 or cfg.mirror_in_view_only
+                                         or cfg.dagger_in_view_only),
                           named_others=cfg.swap_grounding_weight > 0,
                           ego_motion=model_cfg.ego_motion,
                           mirror_families=tuple(cfg.mirror), mirror_in_view_only=cfg.mirror_in_view_only,
+                          dagger_in_view_only=cfg.dagger_in_view_only,
                           sidestep_keyframes=cfg.sidestep_keyframes)
 
 
@@ -292,7 +296,7 @@ class TrainingObjective(nn.Module):
             self.pass_head = nn.Linear(c.history * c.tokens_per_image * c.d_model, 3)
 
     def forward(self, images, text, actions, reward, done, mc_return, target_place=None, keyframe=None,
-                is_demo=None, ball_pass=None, poses=None, other_text=None, other_place=None):
+                is_demo=None, ball_pass=None, poses=None, other_text=None, other_place=None, weight=None):
         H = self.model.config.history
         if self.cfg.velocity_grid:
             actions = torch.from_numpy(snap_to_grid(actions.cpu().numpy())).to(actions.device)
@@ -303,7 +307,7 @@ class TrainingObjective(nn.Module):
         grounding = self._grounding_loss(tokens, target_place)
         swapped = self._swap_grounding_loss(images[:, H - 1:H], other_text, other_place)
         passing = self._pass_loss(tokens, ball_pass)
-        weights = self._sample_weights(keyframe)
+        weights = self._sample_weights(keyframe, weight)
         if self.target is None:
             loss, metrics = imitation_loss(logits, actions, weights)
         else:
@@ -339,13 +343,17 @@ class TrainingObjective(nn.Module):
             loss = loss + self.cfg.pass_weight * passing[0]
         return loss, metrics
 
-    def _sample_weights(self, keyframe):
-        """keyframe_weight on the steps that start or end a turn on the spot, 1 elsewhere."""
-        if self.cfg.keyframe_weight == 1.0:
-            return None
-        if keyframe is None:
-            raise ValueError("keyframe_weight != 1 needs the keyframe flags of the batch")
-        return 1.0 + (self.cfg.keyframe_weight - 1.0) * keyframe.float()
+    def _sample_weights(self, keyframe, weight=None):
+        """keyframe_weight on the steps that start or end a turn on the spot, 1 elsewhere; times
+        the dataset's own sample weights (0 for a DAgger label it leaves out) if given."""
+        w = None
+        if self.cfg.keyframe_weight != 1.0:
+            if keyframe is None:
+                raise ValueError("keyframe_weight != 1 needs the keyframe flags of the batch")
+            w = 1.0 + (self.cfg.keyframe_weight - 1.0) * keyframe.float()
+        if weight is not None and not bool((weight == 1.0).all()):
+            w = weight.float() if w is None else w * weight
+        return w
 
     def _grounding_loss(self, tokens, target_place):
         """Cross-entropy of the target's place from each state frame's tokens, and its accuracy."""
@@ -481,6 +489,7 @@ def save_checkpoint(run: Path, step: int, objective: TrainingObjective, opt: tor
 
 # What a resumed run must share with the run it continues (--steps, threads, logging may change).
 RUN_DEFINING = ("data", "synthetic_episodes", "demo_ratio", "balance_families", "mirror", "mirror_in_view_only",
+                "dagger_in_view_only",
                 "model", "preset", "model_overrides", "batch_size", "lr", "weight_decay", "warmup_steps",
                 "min_lr_fraction", "grad_clip", "gamma", "alpha", "td_loss", "neighbour_bins", "velocity_grid",
                 "target_tau", "mc_lower_bound", "mc_mix", "aux_weight", "grounding_weight", "swap_grounding_weight",
@@ -748,8 +757,9 @@ def train(cfg: TrainConfig) -> Path:
                                                                     batch["instruction"])]).to(device)
             other_place = batch["other_place"].to(device)
         with amp:
+            weight = batch["weight"].to(device) if "weight" in batch else None
             loss, metrics = net(images, text, actions, reward, done, mc, places, batch["keyframe"].to(device),
-                                batch["is_demo"].to(device), passes, poses, other_text, other_place)
+                                batch["is_demo"].to(device), passes, poses, other_text, other_place, weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], cfg.grad_clip)
@@ -805,6 +815,9 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
                         f"(no list: {','.join(MIRROR_FAMILIES)}; distinguish's letters do not mirror)")
     p.add_argument("--mirror-in-view-only", action="store_true",
                    help="mirror only the steps whose current frame shows the target (not the search turns)")
+    p.add_argument("--dagger-in-view-only", action="store_true",
+                   help="learn DAgger bags' expert labels only on the steps whose current frame shows the "
+                        "target (not the labeller's search turns)")
     p.add_argument("--model", choices=MODELS, default=d.model)
     p.add_argument("--preset", choices=PRESETS, default=d.preset)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -869,6 +882,7 @@ def parse_args(argv: list[str] | None) -> TrainConfig:
         data=a.data, synthetic_episodes=a.synthetic_episodes,
         demo_ratio=None if a.demo_ratio is not None and a.demo_ratio < 0 else a.demo_ratio,
         balance_families=a.balance_families, mirror=mirror, mirror_in_view_only=a.mirror_in_view_only,
+        dagger_in_view_only=a.dagger_in_view_only,
         model=a.model, preset=a.preset, model_overrides=overrides, out=a.out,
         mc_lower_bound=not a.no_mc_lower_bound, td_loss=a.td_loss, threads=a.threads, text_cache=a.text_cache, frozen_cache_file=a.frozen_cache,
         tensorboard=not a.no_tensorboard, progress=not a.no_progress, resume=a.resume, init=a.init,

@@ -238,6 +238,29 @@ def test_expert_labels_replace_the_executed_commands_as_a_demo(tmp_path):
     assert s[4]["is_demo"] is False and s[9]["reward"].item() == 0.0 and not executed.is_demo_mask().any()
 
 
+def test_dagger_in_view_only_weighs_out_the_labels_of_the_search(tmp_path):
+    """dagger_in_view_only: a DAgger bag's steps weigh 0 where the current frame does not show the
+    target (the labeller searches there), 1 where it does; a demonstration's steps all weigh 1."""
+    import math
+    from quard_sim.tasks.scenes import episode_scene
+    scene = episode_scene("go_to", 11)
+    for name, expert in (("dagger", True), ("demo", False)):   # the same turn on the spot
+        write_episode(tmp_path / name, name, source="auto" if expert else "demo", family="go_to", seed=11,
+                      instruction=scene.instruction, seconds=6.0, spin=2 * math.pi / 300, expert=expert)
+    ds = EpisodeDataset(tmp_path, progress=False, target_places=True, history=3, dagger_in_view_only=True)
+    served = [ds[i] for i in range(len(ds))]
+    dagger = [s for s in served if s["episode"] == "dagger"]
+    demo = [s for s in served if s["episode"] == "demo"]
+    in_view = [s["target_place"][-1].item() > 0 for s in dagger]
+    assert any(in_view) and not all(in_view)
+    assert [s["weight"].item() for s in dagger] == [float(v) for v in in_view]
+    assert all(s["weight"].item() == 1.0 for s in demo) and len(demo) == len(dagger)
+    plain = EpisodeDataset(tmp_path, progress=False, target_places=True, history=3)
+    assert all(plain[i]["weight"].item() == 1.0 for i in range(len(plain)))
+    with pytest.raises(ValueError, match="needs target_places"):
+        EpisodeDataset(tmp_path, progress=False, dagger_in_view_only=True)
+
+
 def test_expert_labels_missing_for_some_commands_is_a_bad_bag(tmp_path):
     meta = eb.EpisodeMeta("half_labelled", family="go_to", instruction="Go to the red cube.", source="auto")
     with eb.EpisodeBagWriter(tmp_path, meta) as w:

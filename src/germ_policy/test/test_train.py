@@ -165,6 +165,7 @@ def test_mirror_adds_the_flipped_episodes_and_caches_their_features(tmp_path, ca
         parse_args(["--mirror-in-view-only"])
     assert "--mirror-in-view-only needs --mirror" in capsys.readouterr().err
     assert parse_args(["--mirror", "--mirror-in-view-only"]).mirror_in_view_only
+    assert parse_args(["--dagger-in-view-only"]).dagger_in_view_only and not parse_args([]).dagger_in_view_only
     for mirror, frames in (((), 20), (("go_to",), 30)):   # 10 distinct frames per episode
         model = GermModel(model_cfg)
         warm_frozen_cache(model, EpisodeDataset(tmp_path, progress=False, image_size=64, mirror_families=mirror),
@@ -277,6 +278,26 @@ def test_keyframe_weight_weighs_the_flagged_steps():
         torch.testing.assert_close((first + second) / 2, base)   # (5a + b) / 6 + (a + 5b) / 6 = a + b
         with pytest.raises(ValueError, match="keyframe"):
             loss(weighted, None)
+
+
+def test_sample_weights_leave_the_zero_weight_samples_out_of_the_loss():
+    """The dataset's weight 0 (a DAgger label left out) drops the sample: the loss of the batch is the
+    loss of the others, also under keyframe weighting; a batch of left-out samples only costs 0."""
+    torch.manual_seed(0)
+    model = GermModel(small_config("rt1", cache_frozen_features=False)).eval()
+    images, text, actions = random_batch(model.config)
+    zeros = torch.zeros(2)
+    for cfg in (TrainConfig(), TrainConfig(keyframe_weight=5.0)):
+        objective = TrainingObjective(model, cfg)
+        with torch.no_grad():
+            def loss(i, weight, keyframe=torch.tensor([True, False])):
+                return objective(images[i], text[i], actions[i], zeros[i], zeros[i], zeros[i], None, keyframe[i],
+                                 weight=weight)[0]
+            both = loss(slice(0, 2), None)
+            torch.testing.assert_close(loss(slice(0, 2), torch.ones(2)), both)
+            torch.testing.assert_close(loss(slice(0, 2), torch.tensor([0.0, 1.0])), loss(slice(1, 2), None))
+            torch.testing.assert_close(loss(slice(0, 2), torch.tensor([1.0, 0.0])), loss(slice(0, 1), None))
+            assert loss(slice(0, 2), torch.zeros(2)).item() == 0.0
 
 
 def test_bc_weight_adds_the_demonstrations_cross_entropy_to_the_q_loss():

@@ -23,6 +23,8 @@ skipped; they never stop a training run.
     done        float32: 1.0 if it ends there (t >= T-s)
     mc_return   float32: gamma^(T-1-t) * episode reward
     is_demo     bool: source == "demo"
+    weight      float32: the sample's weight in the losses, 1.0; 0.0 for an expert-labelled step
+                with the target out of view under ``dagger_in_view_only``
     episode     str, step int
     mirrored    bool: the sample is a recorded one mirrored left-right (``mirror_families``)
     target_place int64 [history] (with ``target_places=True``): the named target's place in
@@ -115,6 +117,9 @@ class DataConfig:
     mirror_in_view_only: bool = False  # ... only where the target is in view (needs target_places); a
                                        # mirrored draw with it out of view is served as recorded
     named_others: bool = False       # add another object's instruction and place (needs target_places)
+    dagger_in_view_only: bool = False  # expert-labelled (DAgger) steps weigh 0 unless the current frame
+                                       # shows the target (needs target_places): out of view the labeller
+                                       # searches, and its search turns taught the policy to spin
     sidestep_keyframes: bool = False  # keyframes also where a sidestep starts, ends or changes side
     progress: bool = True            # tqdm bar while (re)indexing
 
@@ -135,6 +140,8 @@ class DataConfig:
             raise ValueError("mirror_in_view_only needs target_places=True (the grounding labels say where it is)")
         if self.named_others and not self.target_places:
             raise ValueError("named_others needs target_places=True (they are grounding labels too)")
+        if self.dagger_in_view_only and not self.target_places:
+            raise ValueError("dagger_in_view_only needs target_places=True (the grounding labels say where it is)")
         bad = [f for f in self.mirror_families if f not in FAMILIES]
         if bad:
             raise ValueError(f"mirror_families: unknown task families {bad}; choose from {', '.join(FAMILIES)}")
@@ -485,7 +492,9 @@ class EpisodeDataset(Dataset):
         window = windows[t]
         reward, done = transition_end(t, T, dec.mc_return[t], span)
         images, actions = dec.step_frames[window], dec.actions[t]
-        if mirrored and self.cfg.mirror_in_view_only and dec.places[window[self.cfg.history - 1]] <= 0:
+        in_view = dec.places is None or dec.places[window[self.cfg.history - 1]] > 0
+        weight = 0.0 if self.cfg.dagger_in_view_only and self._relabelled(entry) and not in_view else 1.0
+        if mirrored and self.cfg.mirror_in_view_only and not in_view:
             mirrored = False   # the search turns one way while the target is out of view: keep it so
         if mirrored:
             images, actions = mirror.mirror_frames(images), dec.mirrored_actions[t]
@@ -498,6 +507,7 @@ class EpisodeDataset(Dataset):
             "mc_return": torch.tensor(dec.mc_return[t], dtype=torch.float32),
             "is_demo": self._is_demo(entry),
             "keyframe": bool(dec.keyframe[t]),
+            "weight": torch.tensor(weight, dtype=torch.float32),   # of the sample in the losses
             "episode": entry.meta.get("episode_id", entry.name),
             "step": t,
             "mirrored": mirrored,
